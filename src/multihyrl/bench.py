@@ -1,0 +1,112 @@
+"""Benchmarks behind `multihyrl bench ...`. Each returns a JSON-ready dict.
+
+Figures are wall-clock throughputs of the compiled function (compile excluded, best of
+`repeats` runs), with the device and library versions recorded next to them.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import __version__
+from . import env as E
+from . import layouts
+from .config import PAPER
+
+
+def machine_info() -> dict:
+    """Device, CPU count and library versions, recorded in every benchmark JSON."""
+    import os
+
+    return {
+        "device": str(jax.devices()[0]),
+        "platform": jax.default_backend(),
+        "cpu_count": os.cpu_count(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "versions": {"multihyrl": __version__, "jax": jax.__version__, "numpy": np.__version__},
+    }
+
+
+def time_best(fn, *args, repeats: int = 3) -> float:
+    """Best wall time of `fn(*args)` (blocked until ready) over `repeats` runs, after a warm-up."""
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+@dataclass(frozen=True)
+class EnvBenchConfig:
+    layout: str = "paper-8"
+    batch_size: int = 1024
+    steps: int = 200
+    repeats: int = 3
+    seed: int = 0
+
+
+def make_env_rollout(cfg: EnvBenchConfig):
+    """A jitted rollout: `steps` batched `step_autoreset` calls with uniform random actions.
+
+    Every image is materialised: the per-pixel sum over the batch (uint8, wrapping) of each
+    step's images is accumulated into a checksum that the function returns.
+    """
+    params = E.EnvParams.of(layouts.load(cfg.layout))
+    config = PAPER
+    batch_reset = jax.vmap(E.reset, in_axes=(0, None, None))
+
+    def rollout(key):
+        key, sub = jax.random.split(key)
+        state, obs = batch_reset(jax.random.split(sub, cfg.batch_size), params, config)
+
+        def body(carry, k):
+            state, image_sum, reward_sum = carry
+            k_act, k_reset = jax.random.split(k)
+            action = jax.random.uniform(k_act, (cfg.batch_size, 2), minval=-1.0, maxval=1.0)
+            state, obs, rew, done, _ = E.batch_step_autoreset(jax.random.split(k_reset, cfg.batch_size), state, action,
+                                                  params, config)
+            image_sum = image_sum + jnp.sum(obs.image, axis=0, dtype=jnp.uint8)
+            return (state, image_sum, reward_sum + jnp.sum(rew) + jnp.sum(obs.vector)), None
+
+        init = (state, jnp.sum(obs.image, axis=0, dtype=jnp.uint8), jnp.float32(0))
+        (state, image_sum, reward_sum), _ = jax.lax.scan(body, init, jax.random.split(key, cfg.steps))
+        checksum = jnp.sum(image_sum.astype(jnp.uint32) * jnp.arange(1, image_sum.size + 1, dtype=jnp.uint32)
+                           .reshape(image_sum.shape))
+        return checksum, reward_sum
+
+    return jax.jit(rollout)
+
+
+def bench_env(cfg: EnvBenchConfig = EnvBenchConfig()) -> dict:
+    """Env-steps per second of batched reset+step with images (`multihyrl bench env`)."""
+    rollout = make_env_rollout(cfg)
+    key = jax.random.PRNGKey(cfg.seed)
+    start = time.perf_counter()
+    jax.block_until_ready(rollout(key))
+    compile_s = time.perf_counter() - start
+    seconds = time_best(rollout, key, repeats=cfg.repeats)
+    checksum, reward_sum = rollout(key)
+    steps = cfg.batch_size * cfg.steps
+    return {
+        "benchmark": "env",
+        "env_steps_per_s": steps / seconds,
+        "batch_size": cfg.batch_size,
+        "steps_per_env": cfg.steps,
+        "seconds": seconds,
+        "first_call_s": compile_s,
+        "layout": cfg.layout,
+        "image_checksum": int(checksum),
+        "reward_sum": float(reward_sum),
+        "seed": cfg.seed,
+        "repeats": cfg.repeats,
+        **machine_info(),
+    }

@@ -1,0 +1,169 @@
+"""The `multihyrl` command. Every subcommand is documented in docs/CLI.md and by `--help`.
+
+Bad input ends in one message on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from .errors import MultiHyRLError
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise MultiHyRLError(f"{what} must be {n} comma-separated numbers, got '{text}'") from None
+    if len(values) != n:
+        raise MultiHyRLError(f"{what} must be {n} comma-separated numbers, got '{text}'")
+    return values
+
+
+def write_json(data: dict, path: str | None) -> None:
+    """Print `data` as JSON and, with a path, also write it there."""
+    text = json.dumps(data, indent=2)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text + "\n")
+    print(text)
+
+
+def _load_layout(spec: str):
+    from . import layouts
+
+    layout = layouts.load(spec)
+    for v in layouts.check(layout):
+        warnings.warn(f"layout '{layout.name}' relaxes {v}", stacklevel=2)
+    return layout
+
+
+# ---------------------------------------------------------------------------------- layout
+def cmd_layout_list(args) -> None:
+    from . import layouts
+
+    for name in layouts.names():
+        layout = layouts.load(name)
+        relaxed = f"  relaxes {', '.join(layout.relaxes)}" if layout.relaxes else ""
+        print(f"{name:14s} {layout.n_obstacles:2d} obstacles  p* = {tuple(float(v) for v in layout.setpoint)}{relaxed}")
+
+
+def cmd_layout_validate(args) -> None:
+    from . import layouts
+
+    layout = layouts.load(args.layout, strict=False)
+    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else None
+    violations = layouts.validate(layout, setpoint)
+    if not violations:
+        print(f"layout '{layout.name}': OK ({layout.n_obstacles} obstacles satisfy O1-O3)")
+        return
+    for v in violations:
+        tag = "relaxed" if v.prop in layout.relaxes else "VIOLATED"
+        print(f"{tag:8s} {v}")
+    if any(v.prop not in layout.relaxes for v in violations):
+        raise MultiHyRLError(f"layout '{layout.name}' violates properties it does not declare relaxed")
+
+
+def cmd_layout_show(args) -> None:
+    import numpy as np
+
+    from .plots import plot_layout
+
+    layout = _load_layout(args.layout)
+    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else tuple(float(v) for v in layout.setpoint)
+    if args.pose:
+        x, y, theta = _floats(args.pose, 3, "--pose")
+        pose = (np.array([x, y]), theta)
+    else:  # in front of obstacle 1, on the side of p*, looking at it
+        c = np.asarray(layout.centres[0], np.float64)
+        away = np.asarray(setpoint) - c
+        away = away / (np.linalg.norm(away) or 1.0)
+        p = c + (float(layout.radii[0]) + 0.6) * away
+        pose = (p, float(np.arctan2(*(c - p)[::-1])) + 0.4)
+    out = plot_layout(layout, setpoint, pose, args.out)
+    print(f"wrote {out}")
+
+
+def cmd_layout_random(args) -> None:
+    from . import layouts
+
+    layout = layouts.random_layout(args.seed, args.obstacles, radius=args.radius, extent=args.extent)
+    data = layout.to_dict()
+    if args.out:
+        Path(args.out).write_text(json.dumps(data, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    else:
+        print(json.dumps(data, indent=2))
+
+
+# ----------------------------------------------------------------------------------- bench
+def cmd_bench_env(args) -> None:
+    from .bench import EnvBenchConfig, bench_env
+
+    cfg = EnvBenchConfig(layout=args.layout, batch_size=args.batch_size, steps=args.steps, repeats=args.repeats,
+                         seed=args.seed)
+    write_json(bench_env(cfg), args.json)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(prog="multihyrl", description="MultiHyRL reference implementation (JAX).")
+    parser.add_argument("--version", action="version", version=f"multihyrl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    layout = sub.add_parser("layout", help="list, show, validate or generate obstacle layouts")
+    lsub = layout.add_subparsers(dest="layout_command", required=True, metavar="ACTION")
+    p = lsub.add_parser("list", help="the paper's layouts by name")
+    p.set_defaults(func=cmd_layout_list)
+    p = lsub.add_parser("show", help="draw a layout, p* and the image footprint at a sample pose")
+    p.add_argument("layout", metavar="NAME|FILE")
+    p.add_argument("--out", required=True, metavar="PNG")
+    p.add_argument("--setpoint", metavar="X,Y", help="set point (default: the layout's)")
+    p.add_argument("--pose", metavar="X,Y,THETA", help="sample pose (default: in front of obstacle 1)")
+    p.set_defaults(func=cmd_layout_show)
+    p = lsub.add_parser("validate", help="check the obstacle properties (O1)-(O3); exit 2 if violated")
+    p.add_argument("layout", metavar="NAME|FILE")
+    p.add_argument("--setpoint", metavar="X,Y")
+    p.set_defaults(func=cmd_layout_validate)
+    p = lsub.add_parser("random", help="a seeded random layout satisfying (O1)-(O3), as JSON")
+    p.add_argument("--obstacles", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--radius", type=float, default=0.5)
+    p.add_argument("--extent", type=float, default=7.0, help="centres in [-extent, extent]^2")
+    p.add_argument("--out", metavar="JSON")
+    p.set_defaults(func=cmd_layout_random)
+
+    bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
+    bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")
+    p = bsub.add_parser("env", help="batched reset+step with images, env-steps/s")
+    p.add_argument("--layout", default="paper-8")
+    p.add_argument("--batch-size", type=int, default=1024)
+    p.add_argument("--steps", type=int, default=200, help="steps per env in one timed rollout")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=cmd_bench_env)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except MultiHyRLError as exc:
+        print(f"multihyrl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("multihyrl: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

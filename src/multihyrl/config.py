@@ -1,0 +1,75 @@
+"""Typed configuration: every constant of the environment (paper Sec. 3.1, DESIGN.md §1-3).
+
+No other module writes these numbers as literals; they read them from an `EnvConfig`.
+The dataclass is frozen (hashable), so it can be passed to `jax.jit` as a static argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Constants of the bird's-eye-view environment (Sec. 3.1, eqs. 4-5; DESIGN.md §1-3)."""
+
+    # Bird's-eye-view image (Sec. 3.1): w_bev x w_bev world square, n_res x n_res pixels.
+    w_bev: float = 2.0
+    n_res: int = 64
+    # Sampling time and training episode length (Table 1: 200 steps of 0.05 s = 10 s).
+    dt: float = 0.05
+    horizon: int = 200
+    # World [-world_bound, world_bound]^2; leaving it ends an evaluation episode.
+    world_bound: float = 10.0
+    # "Reached" when |p - p*| <= setpoint_radius.
+    setpoint_radius: float = 0.1
+    # Default obstacle radius r_ob.
+    obstacle_radius: float = 0.5
+    # Reward weights of eq. 5 and the clamp of the barrier argument.
+    c1: float = 1.0
+    c2: float = 1.0 / math.pi
+    c3: float = 1.0
+    c4: float = 5.0
+    barrier_clamp: float = 1e-6
+    # Training start distribution (DESIGN.md §3): p ~ U([-start_box, start_box]^2) rejected
+    # until |p - p_ob,i| > start_obstacle_factor * r_i, |p - p*| > start_setpoint_min_factor
+    # * obstacle_radius and |p - p*| < start_setpoint_max; heading towards p* + U(-s, s).
+    start_box: float = 9.0
+    start_obstacle_factor: float = 1.1
+    start_setpoint_min_factor: float = 2.0
+    start_setpoint_max: float = 6.0
+    start_heading_spread: float = math.pi / 2
+    # Candidates drawn per rejection-sampling round (a performance knob, not a semantic one).
+    start_candidates: int = 4
+    # Training mode (the authors' env): collisions and leaving the world do not terminate;
+    # the vehicle pays the barrier. Evaluation sets both to True.
+    terminate_on_collision: bool = False
+    terminate_on_out_of_bounds: bool = False
+
+    @property
+    def half_width(self) -> float:
+        """w_bev / 2: the image half-width and the barrier's reach (eq. 5)."""
+        return self.w_bev / 2
+
+    @property
+    def pixel_coordinates(self) -> tuple[float, ...]:
+        """Body-frame coordinates of the pixel centres: (w_bev/2) * linspace(-1, 1, n_res)."""
+        n = self.n_res
+        return tuple(self.half_width * (-1.0 + 2.0 * i / (n - 1)) for i in range(n))
+
+    @property
+    def visibility_radius(self) -> float:
+        """Radius of the disc circumscribing the image square: sqrt(2) w_bev / 2."""
+        return math.sqrt(2.0) * self.half_width
+
+    def replace(self, **changes) -> "EnvConfig":
+        return dataclasses.replace(self, **changes)
+
+
+PAPER = EnvConfig()
+"""The `paper` configuration (training mode, as the authors trained)."""
+
+EVAL = PAPER.replace(terminate_on_collision=True, terminate_on_out_of_bounds=True)
+"""Evaluation mode: a collision or leaving the world ends the episode (DESIGN.md §7)."""

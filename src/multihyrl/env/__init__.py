@@ -1,0 +1,21 @@
+"""The bird's-eye-view obstacle-avoidance environment of Sec. 3.1 (eqs. 4-5), in JAX.
+
+Public pure functions (batch over leading axes of position/heading/action; NumPy or JAX in):
+
+- `integrate(position, heading, action, dt) -> (position, heading)`  exact hold of eq. 4
+- `observe(layout, setpoint, position, heading) -> (vector, image)`   Sec. 3.1
+- `reward(layout, setpoint, position, heading) -> reward`             eq. 5 per step
+
+and the functional environment `reset` / `step` / `step_autoreset` on `EnvState`.
+"""
+
+from .core import (EnvParams, batch_step_autoreset, EnvState, Observation, Outcome, get_obs, initial_state, reset,
+                   sample_start, step, step_autoreset, transition, valid_start)
+from .dynamics import integrate, wrap_angle
+from .observation import error_vector, obstacles_in_body_frame, observe, render_image
+from .reward import barrier, boundary_distance, reward, reward_terms
+
+__all__ = ["EnvParams", "batch_step_autoreset", "EnvState", "Observation", "Outcome", "get_obs", "initial_state", "reset",
+           "sample_start", "step", "step_autoreset", "transition", "valid_start", "integrate",
+           "wrap_angle", "error_vector", "obstacles_in_body_frame", "observe", "render_image",
+           "barrier", "boundary_distance", "reward", "reward_terms"]

@@ -1,0 +1,273 @@
+"""The `Layout` type: circular obstacles, a default set point, optional motion (Sec. 3.1, App. C).
+
+A `Layout` is a JAX pytree: centres, radii and the set point are array leaves, so one
+compiled function serves every layout with the same number of obstacles; the name, the
+motion law, the declared relaxations and `max_visible` are static metadata.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import EnvConfig, PAPER
+from ..errors import LayoutError
+
+PROPERTIES = ("O1", "O2", "O3")
+"""The obstacle properties of Sec. 3.1 (read as in DESIGN.md §1)."""
+
+
+@dataclass(frozen=True)
+class Oscillation:
+    """Obstacle motion c_i(t) = c_i + amplitude_i * sin(omega t + phase_i) (App. C.1)."""
+
+    amplitude: tuple[tuple[float, float], ...]
+    omega: float
+    phase: tuple[float, ...]
+
+    def __call__(self, t):
+        amplitude = jnp.asarray(self.amplitude, jnp.float32)
+        phase = jnp.asarray(self.phase, jnp.float32)
+        t = jnp.asarray(t, jnp.float32)
+        return amplitude * jnp.sin(self.omega * t[..., None] + phase)[..., None]
+
+    @property
+    def period(self) -> float:
+        return 2 * math.pi / self.omega
+
+
+def _is_concrete(x: Any) -> bool:
+    return isinstance(x, (list, tuple, int, float, np.ndarray, np.generic))
+
+
+@dataclass(frozen=True)
+class Layout:
+    """N circular obstacles (centres (N, 2), radii (N,)) and a default set point p*.
+
+    `Layout(centres=..., radii=...)` accepts lists or arrays; a scalar radius applies to every
+    obstacle. Malformed input (wrong shapes, NaN, radius <= 0, overlapping obstacles, a set
+    point inside an obstacle) raises `LayoutError` at construction. The obstacle properties
+    (O1)-(O3) are checked by `multihyrl.layouts.validate`; `relaxes` names the ones this
+    layout deliberately gives up (App. C scenarios).
+    """
+
+    centres: Any
+    radii: Any = 0.5
+    setpoint: Any = (0.0, 0.0)
+    name: str = "custom"
+    motion: Callable | None = None
+    relaxes: tuple[str, ...] = ()
+    max_visible: int | None = None
+
+    def __post_init__(self):
+        if not (_is_concrete(self.centres) and _is_concrete(self.radii) and _is_concrete(self.setpoint)):
+            return  # JAX arrays given directly: used as they are, not checked
+        centres = np.asarray(self.centres, dtype=np.float64)
+        if centres.ndim != 2 or centres.shape[-1] != 2 or centres.shape[0] < 1:
+            raise LayoutError(f"layout '{self.name}': centres must have shape (N, 2) with N >= 1, got {centres.shape}")
+        radii = np.broadcast_to(np.asarray(self.radii, dtype=np.float64), centres.shape[:1]).copy() \
+            if np.ndim(self.radii) == 0 else np.asarray(self.radii, dtype=np.float64)
+        if radii.shape != centres.shape[:1]:
+            raise LayoutError(f"layout '{self.name}': {radii.shape[0]} radii for {centres.shape[0]} obstacles")
+        setpoint = np.asarray(self.setpoint, dtype=np.float64)
+        if setpoint.shape != (2,):
+            raise LayoutError(f"layout '{self.name}': setpoint must be two numbers, got shape {setpoint.shape}")
+        for label, arr in (("centres", centres), ("radii", radii), ("setpoint", setpoint)):
+            if not np.all(np.isfinite(arr)):
+                raise LayoutError(f"layout '{self.name}': {label} contain NaN or infinite values")
+        bad = np.flatnonzero(radii <= 0)
+        if bad.size:
+            raise LayoutError(f"layout '{self.name}': radius must be > 0 (obstacles {_names(bad)})")
+        unknown = [p for p in self.relaxes if p not in PROPERTIES]
+        if unknown:
+            raise LayoutError(f"layout '{self.name}': unknown properties in 'relaxes': {unknown}; known: {list(PROPERTIES)}")
+        object.__setattr__(self, "centres", centres.astype(np.float32))
+        object.__setattr__(self, "radii", radii.astype(np.float32))
+        object.__setattr__(self, "setpoint", setpoint.astype(np.float32))
+        object.__setattr__(self, "relaxes", tuple(self.relaxes))
+        _check_geometry(self)
+        if self.max_visible is None:
+            object.__setattr__(self, "max_visible", visible_bound(self))
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def n_obstacles(self) -> int:
+        return int(np.shape(self.centres)[0])
+
+    @property
+    def is_static(self) -> bool:
+        return self.motion is None
+
+    def centres_at(self, t=0.0):
+        """Obstacle centres at time t (App. C.1); the constant centres for a static layout."""
+        if self.motion is None:
+            return jnp.asarray(self.centres)
+        return jnp.asarray(self.centres) + self.motion(t)
+
+    def sample_times(self, n: int = 64) -> np.ndarray:
+        """Times at which a moving layout is checked (one period of an `Oscillation`)."""
+        if self.motion is None:
+            return np.zeros(1)
+        period = getattr(self.motion, "period", 20.0)
+        return np.linspace(0.0, period, n, endpoint=False)
+
+    def replace(self, **changes) -> "Layout":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """The JSON schema of `multihyrl.layouts.load` (see docs/LAYOUTS.md)."""
+        out = {
+            "name": self.name,
+            "centres": np.asarray(self.centres).tolist(),
+            "radii": np.asarray(self.radii).tolist(),
+            "setpoint": np.asarray(self.setpoint).tolist(),
+        }
+        if self.relaxes:
+            out["relaxes"] = list(self.relaxes)
+        if isinstance(self.motion, Oscillation):
+            out["motion"] = {"type": "oscillation", "amplitude": [list(a) for a in self.motion.amplitude],
+                             "period": self.motion.period, "phase": list(self.motion.phase)}
+        return out
+
+
+_DATA = ("centres", "radii", "setpoint")
+_META = ("name", "motion", "relaxes", "max_visible")
+
+
+def _flatten(layout: Layout):
+    return tuple(getattr(layout, f) for f in _DATA), tuple(getattr(layout, f) for f in _META)
+
+
+def _unflatten(meta, data) -> Layout:
+    """Rebuild without `__init__`: leaves may be tracers, and a checked layout stays checked."""
+    layout = object.__new__(Layout)
+    for name, value in zip(_DATA + _META, tuple(data) + tuple(meta)):
+        object.__setattr__(layout, name, value)
+    return layout
+
+
+jax.tree_util.register_pytree_node(Layout, _flatten, _unflatten)
+
+
+def _names(indices) -> str:
+    return ", ".join(str(int(i) + 1) for i in indices)
+
+
+def _centre_samples(layout: Layout) -> np.ndarray:
+    """Centres at the check times, shape (T, N, 2)."""
+    times = layout.sample_times()
+    with jax.ensure_compile_time_eval():
+        return np.stack([np.asarray(layout.centres_at(float(t))) for t in times]).astype(np.float64)
+
+
+def _check_geometry(layout: Layout) -> None:
+    """Hard errors: obstacles that overlap, or a set point inside an obstacle."""
+    centres = _centre_samples(layout)
+    radii = np.asarray(layout.radii, np.float64)
+    for i, j in itertools.combinations(range(layout.n_obstacles), 2):
+        gap = np.min(np.linalg.norm(centres[:, i] - centres[:, j], axis=-1)) - radii[i] - radii[j]
+        if gap <= 0:
+            raise LayoutError(
+                f"layout '{layout.name}': obstacles {i + 1} and {j + 1} overlap (boundary gap {gap:.3f} <= 0)")
+    inside = np.min(np.linalg.norm(centres - np.asarray(layout.setpoint, np.float64), axis=-1), axis=0) - radii
+    bad = np.flatnonzero(inside <= 0)
+    if bad.size:
+        raise LayoutError(f"layout '{layout.name}': the set point lies inside obstacle(s) {_names(bad)}")
+
+
+def visible_bound(layout: Layout, config: EnvConfig = PAPER) -> int:
+    """An upper bound on how many obstacles the image can show at once.
+
+    An obstacle can appear in the image only if it meets the disc of radius sqrt(2) w_bev / 2
+    around the vehicle. Obstacles that meet one such disc are pairwise closer than
+    r_i + r_j + sqrt(2) w_bev; the largest clique of that "can be seen together" graph bounds
+    the count. The renderer draws the `max_visible` nearest obstacles, which is then exact.
+    Moving layouts use all obstacles.
+    """
+    n = layout.n_obstacles
+    if layout.motion is not None or n <= 1:
+        return n
+    centres = np.asarray(layout.centres, np.float64)
+    radii = np.asarray(layout.radii, np.float64)
+    reach = 2 * config.visibility_radius
+    dist = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+    close = dist < radii[:, None] + radii[None] + reach
+    np.fill_diagonal(close, False)
+    return _max_clique(close)
+
+
+def _max_clique(adjacent: np.ndarray) -> int:
+    """Size of the largest clique (simple branch and bound; layouts are small)."""
+    n = adjacent.shape[0]
+    best = 1
+
+    def grow(size: int, candidates: list[int]) -> None:
+        nonlocal best
+        best = max(best, size)
+        for k, v in enumerate(candidates):
+            if size + len(candidates) - k <= best:
+                return
+            grow(size + 1, [u for u in candidates[k + 1:] if adjacent[v, u]])
+
+    grow(0, list(range(n)))
+    return max(best, 1)
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One violated obstacle property: which one, why, and the obstacles involved (1-based)."""
+
+    prop: str
+    message: str
+    obstacles: tuple[int, ...] = field(default=())
+
+    def __str__(self) -> str:
+        return f"({self.prop}) {self.message}"
+
+
+def validate(layout: Layout, setpoint=None, config: EnvConfig = PAPER) -> list[Violation]:
+    """Every violation of (O1)-(O3) (Sec. 3.1, read as DESIGN.md §1), for the given set point."""
+    setpoint = np.asarray(layout.setpoint if setpoint is None else setpoint, np.float64)
+    radii = np.asarray(layout.radii, np.float64)
+    centres = _centre_samples(layout)
+    found: list[Violation] = []
+    if layout.motion is not None:
+        found.append(Violation("O1", "obstacles move (O1 asks for static obstacles)"))
+    if np.ptp(radii) > 1e-9:
+        odd = np.flatnonzero(np.abs(radii - radii[0]) > 1e-9)
+        found.append(Violation("O1", f"radii differ ({sorted(set(np.round(radii, 4).tolist()))})",
+                               tuple(int(i) + 1 for i in odd)))
+    spacing = math.sqrt(2) * config.w_bev
+    for i, j in itertools.combinations(range(layout.n_obstacles), 2):
+        d = np.min(np.linalg.norm(centres[:, i] - centres[:, j], axis=-1))
+        if d <= spacing:
+            found.append(Violation("O2", f"obstacles {i + 1} and {j + 1} are {d:.3f} apart "
+                                   f"(centre distance must exceed sqrt(2) w_bev = {spacing:.3f})", (i + 1, j + 1)))
+    clearance = config.visibility_radius
+    gaps = np.min(np.linalg.norm(centres - setpoint, axis=-1), axis=0) - radii
+    for i in np.flatnonzero(gaps <= clearance):
+        found.append(Violation("O3", f"obstacle {i + 1}'s boundary is {gaps[i]:.3f} from the set point "
+                               f"(must exceed sqrt(2) w_bev / 2 = {clearance:.3f})", (int(i) + 1,)))
+    return found
+
+
+def check(layout: Layout, setpoint=None, config: EnvConfig = PAPER) -> list[Violation]:
+    """Raise `LayoutError` naming every violated property the layout does not declare relaxed.
+
+    Returns the violations it does declare (callers show them as warnings).
+    """
+    violations = validate(layout, setpoint, config)
+    undeclared = [v for v in violations if v.prop not in layout.relaxes]
+    if undeclared:
+        lines = "\n  ".join(str(v) for v in undeclared)
+        raise LayoutError(
+            f"layout '{layout.name}' violates obstacle properties it does not declare relaxed:\n  {lines}\n"
+            f"(declare them with \"relaxes\": [...] in the layout file if this is intended)")
+    return [v for v in violations if v.prop in layout.relaxes]

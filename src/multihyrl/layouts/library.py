@@ -1,0 +1,194 @@
+"""The paper's obstacle layouts by name, layout files (JSON/TOML) and a seeded random generator.
+
+Coordinates are the ones of DESIGN.md §3, §7, §8 (the values the authors' experiments used).
+File schema (docs/LAYOUTS.md):
+
+    {"name": "mine", "centres": [[x, y], ...], "radii": 0.5 | [r, ...],
+     "setpoint": [x, y], "relaxes": ["O2", ...],
+     "motion": {"type": "oscillation", "amplitude": [[ax, ay], ...], "period": T, "phase": [...]}}
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from ..config import EnvConfig, PAPER
+from ..errors import LayoutError
+from .layout import Layout, Oscillation, check
+
+
+def _canonical() -> Layout:
+    """Sec. 3.2: one obstacle at (-2, 0), p* = (0, 0)."""
+    return Layout(centres=[(-2.0, 0.0)], radii=0.5, name="canonical")
+
+
+def _paper4() -> Layout:
+    """Fig. 3 / Fig. 5: four obstacles."""
+    return Layout(centres=[(-2, -2), (-2, 2), (2, 2), (2, -2)], radii=0.5, name="paper-4")
+
+
+def _paper8() -> Layout:
+    """Fig. 6, rows 1-2 (DESIGN.md §7)."""
+    return Layout(centres=[(2.1, 2.1), (2.1, -2.1), (-2.1, -2.1), (-2.1, 2.1),
+                           (4.5, 0), (0, -4.5), (-4.5, 0), (0, 4.5)], radii=0.5, name="paper-8")
+
+
+def _paper10() -> Layout:
+    """Fig. 6, rows 3-4 (DESIGN.md §7)."""
+    return Layout(centres=[(0, 2), (2, -2.1), (-2, -2.1), (4.2, 2), (2.1, 4.7), (-2.1, 4.7),
+                           (-4.2, 2), (0, -5), (5, -2.3), (-5, -2.3)], radii=0.5, name="paper-10")
+
+
+def _radii_varied() -> Layout:
+    """Fig. 9 / App. C.2: eight obstacles of different radii (relaxes O1)."""
+    return Layout(centres=[(2.3, 2.3), (2.3, -2.3), (-2.3, -2.3), (-2.3, 2.3),
+                           (5, 0), (0, -5), (-5, 0), (0, 5)],
+                  radii=[0.5, 0.6, 0.4, 0.4, 0.75, 0.6, 0.9, 0.8], name="radii-varied", relaxes=("O1",))
+
+
+def _ctf() -> Layout:
+    """App. C.3 capture the flag: obstacles at (0, 0), (+-2.75, +-2.75); bases (-5, 0), (5, 0).
+
+    The default set point is the MultiHyRL player's target, the normal player's base (-5, 0).
+    """
+    s = 2.75
+    return Layout(centres=[(0, 0), (s, s), (s, -s), (-s, -s), (-s, s)], radii=0.5,
+                  setpoint=(-5.0, 0.0), name="ctf")
+
+
+def _moving() -> Layout:
+    """App. C.1: two obstacles moving vertically, y = c_y + sin(2 pi t / 12 + phi).
+
+    The set point alternates between (3, 0.1) and (-3, -0.1) every 10 s in the experiment;
+    (3, 0.1) is the default. Moving obstacles relax O1, the set point close to them O3.
+    """
+    motion = Oscillation(amplitude=((0.0, 1.0), (0.0, 1.0)), omega=2 * math.pi / 12, phase=(0.0, math.pi / 2))
+    return Layout(centres=[(-1.5, 0.0), (1.5, 0.0)], radii=0.5, setpoint=(3.0, 0.1), name="moving",
+                  motion=motion, relaxes=("O1", "O3"))
+
+
+NAMED = {
+    "canonical": _canonical,
+    "paper-4": _paper4,
+    "paper-8": _paper8,
+    "paper-10": _paper10,
+    "radii-varied": _radii_varied,
+    "ctf": _ctf,
+    "moving": _moving,
+}
+"""The paper's layouts; `multihyrl layout list` prints them."""
+
+
+def names() -> list[str]:
+    return list(NAMED)
+
+
+def from_dict(data: dict, default_name: str = "custom") -> Layout:
+    """A layout from the documented schema (see the module docstring)."""
+    if not isinstance(data, dict):
+        raise LayoutError(f"layout file must hold a table/object, got {type(data).__name__}")
+    known = {"name", "centres", "radii", "setpoint", "relaxes", "motion"}
+    extra = sorted(set(data) - known)
+    if extra:
+        raise LayoutError(f"unknown key(s) in layout: {extra}; known keys: {sorted(known)}")
+    if "centres" not in data:
+        raise LayoutError("layout needs 'centres': a list of [x, y] pairs")
+    name = str(data.get("name", default_name))
+    motion = None
+    if "motion" in data:
+        motion = _motion_from_dict(data["motion"], len(data["centres"]), name)
+    try:
+        return Layout(centres=data["centres"], radii=data.get("radii", PAPER.obstacle_radius),
+                      setpoint=data.get("setpoint", (0.0, 0.0)), name=name, motion=motion,
+                      relaxes=tuple(data.get("relaxes", ())))
+    except (TypeError, ValueError) as exc:
+        raise LayoutError(f"layout '{name}': malformed values ({exc})") from None
+
+
+def _motion_from_dict(m, n: int, name: str) -> Oscillation:
+    if not isinstance(m, dict) or m.get("type") != "oscillation":
+        raise LayoutError(f"layout '{name}': motion must be {{\"type\": \"oscillation\", ...}}")
+    try:
+        amplitude = tuple(tuple(float(v) for v in a) for a in m["amplitude"])
+        phase = tuple(float(v) for v in m.get("phase", [0.0] * n))
+        period = float(m["period"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise LayoutError(f"layout '{name}': malformed motion ({exc})") from None
+    if len(amplitude) != n or len(phase) != n or any(len(a) != 2 for a in amplitude):
+        raise LayoutError(f"layout '{name}': motion needs one [ax, ay] amplitude and one phase per obstacle")
+    if not (math.isfinite(period) and period > 0):
+        raise LayoutError(f"layout '{name}': motion period must be > 0")
+    return Oscillation(amplitude=amplitude, omega=2 * math.pi / period, phase=phase)
+
+
+def read_file(path: str | Path) -> Layout:
+    """A layout from a `.json` or `.toml` file (schema in the module docstring)."""
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise LayoutError(f"cannot read layout file '{path}': {exc.strerror}") from None
+    try:
+        if path.suffix.lower() == ".toml":
+            data = tomllib.loads(text.decode())
+        else:
+            data = json.loads(text)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise LayoutError(f"layout file '{path}' is not valid {path.suffix.lstrip('.').upper() or 'JSON'}: {exc}") from None
+    return from_dict(data, default_name=path.stem)
+
+
+def load(name_or_path: str | Path | Layout, config: EnvConfig = PAPER, strict: bool = True) -> Layout:
+    """A named layout, or one read from a JSON/TOML file, checked against (O1)-(O3).
+
+    With `strict`, a violated property the layout does not declare in `relaxes` is an error.
+    """
+    if isinstance(name_or_path, Layout):
+        layout = name_or_path
+    elif str(name_or_path) in NAMED:
+        layout = NAMED[str(name_or_path)]()
+    elif Path(name_or_path).suffix.lower() in (".json", ".toml") or Path(name_or_path).exists():
+        layout = read_file(name_or_path)
+    else:
+        raise LayoutError(f"unknown layout '{name_or_path}': not a file, and not one of {names()}")
+    if strict:
+        check(layout, config=config)
+    return layout
+
+
+def random_layout(seed: int, n_obstacles: int, radius: float = PAPER.obstacle_radius,
+                  setpoint=(0.0, 0.0), extent: float = 7.0, config: EnvConfig = PAPER,
+                  max_tries: int = 100_000) -> Layout:
+    """A seeded random layout satisfying (O1)-(O3): equal radii, centres in [-extent, extent]^2.
+
+    Obstacles are placed one at a time by rejection; raises `LayoutError` when `max_tries`
+    candidates do not fit `n_obstacles` obstacles (too many for the area).
+    """
+    if n_obstacles < 1:
+        raise LayoutError("n_obstacles must be >= 1")
+    if not radius > 0:
+        raise LayoutError("radius must be > 0")
+    rng = np.random.default_rng(seed)
+    setpoint = np.asarray(setpoint, np.float64)
+    spacing = math.sqrt(2) * config.w_bev
+    clearance = config.visibility_radius + radius
+    placed: list[np.ndarray] = []
+    for _ in range(max_tries):
+        c = rng.uniform(-extent, extent, size=2)
+        if np.linalg.norm(c - setpoint) <= clearance:
+            continue
+        if any(np.linalg.norm(c - q) <= spacing for q in placed):
+            continue
+        placed.append(c)
+        if len(placed) == n_obstacles:
+            layout = Layout(centres=np.array(placed), radii=radius, setpoint=setpoint,
+                            name=f"random-{n_obstacles}-seed{seed}")
+            check(layout, config=config)
+            return layout
+    raise LayoutError(f"could not place {n_obstacles} obstacles in [-{extent}, {extent}]^2 "
+                      f"after {max_tries} tries; use fewer obstacles or a larger extent")

@@ -1,0 +1,90 @@
+"""Figures: layouts with the image footprint, and an RGB rasteriser for `render()`.
+
+Matplotlib is imported lazily (the Agg backend), so nothing here slows down the hot paths.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .config import PAPER, EnvConfig
+from .layouts import Layout
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def render_rgb(layout: Layout, setpoint, pose=None, config: EnvConfig = PAPER, size: int = 400, t: float = 0.0):
+    """An RGB uint8 (size, size, 3) picture of the world: obstacles grey, p* red, vehicle orange,
+    its bird's-eye-view square yellow (the Gymnasium `render()`)."""
+    b = config.world_bound
+    axis = np.linspace(-b, b, size)
+    x, y = np.meshgrid(axis, axis[::-1])
+    rgb = np.full((size, size, 3), 255, np.uint8)
+    centres = np.asarray(layout.centres_at(t))
+    for c, r in zip(centres, np.asarray(layout.radii)):
+        rgb[(x - c[0]) ** 2 + (y - c[1]) ** 2 < r**2] = (128, 128, 128)
+    sp = np.asarray(setpoint)
+    rgb[(x - sp[0]) ** 2 + (y - sp[1]) ** 2 < (3 * 2 * b / size) ** 2] = (220, 0, 0)
+    if pose is not None:
+        p, theta = np.asarray(pose[0]), float(pose[1])
+        cos, sin = np.cos(theta), np.sin(theta)
+        bx = cos * (x - p[0]) + sin * (y - p[1])
+        by = -sin * (x - p[0]) + cos * (y - p[1])
+        h = config.half_width
+        edge = 2 * 2 * b / size
+        on_square = (np.maximum(np.abs(bx), np.abs(by)) <= h) & (np.maximum(np.abs(bx), np.abs(by)) > h - edge)
+        rgb[on_square] = (230, 190, 0)
+        body = (bx > -0.3) & (bx < 0.3) & (np.abs(by) < 0.5 * (0.3 - bx))
+        rgb[body] = (255, 120, 0)
+    return rgb
+
+
+def draw_obstacles(ax, layout: Layout, setpoint, t: float = 0.0, numbers: bool = False) -> None:
+    """Grey discs for the obstacles and a red star at p* (the paper's convention)."""
+    plt = _pyplot()
+    for i, (c, r) in enumerate(zip(np.asarray(layout.centres_at(t)), np.asarray(layout.radii))):
+        ax.add_patch(plt.Circle(tuple(c), float(r), color="0.5", zorder=2))
+        if numbers:
+            ax.text(c[0], c[1], str(i + 1), ha="center", va="center", fontsize=7, color="white", zorder=3)
+    sp = np.asarray(setpoint)
+    ax.plot(sp[0], sp[1], "*", color="red", markersize=12, zorder=5)
+
+
+def plot_layout(layout: Layout, setpoint, pose, out: str | Path, config: EnvConfig = PAPER) -> Path:
+    """`multihyrl layout show`: the layout, p*, a sample pose with its image footprint, and that image."""
+    from .env import observe
+
+    plt = _pyplot()
+    p, theta = np.asarray(pose[0], np.float32), float(pose[1])
+    vector, image = observe(layout, setpoint, p, theta, config=config)
+    fig, (ax, ax_img) = plt.subplots(1, 2, figsize=(11, 5.2), gridspec_kw={"width_ratios": [1.35, 1]})
+    draw_obstacles(ax, layout, setpoint, numbers=True)
+    h = config.half_width
+    corners = np.array([[h, h], [-h, h], [-h, -h], [h, -h], [h, h]])
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    square = p + corners @ rot.T
+    ax.plot(square[:, 0], square[:, 1], color="gold", lw=1.5, zorder=4)
+    ax.arrow(p[0], p[1], 0.6 * np.cos(theta), 0.6 * np.sin(theta), width=0.06, color="darkorange", zorder=6)
+    b = config.world_bound
+    ax.set(xlim=(-b, b), ylim=(-b, b), aspect="equal", xlabel="x", ylabel="y",
+           title=f"{layout.name}: {layout.n_obstacles} obstacles, p* = ({setpoint[0]:g}, {setpoint[1]:g})")
+    ax.grid(alpha=0.3)
+    ax_img.imshow(np.asarray(image), origin="lower", cmap="gray_r", extent=(-h, h, -h, h), vmin=0, vmax=1)
+    ax_img.set(xlabel="body x (forward)", ylabel="body y (left)",
+               title=f"image at p = ({p[0]:.2f}, {p[1]:.2f}), theta = {theta:.2f}\n"
+                     f"e_p = {float(vector[0]):.2f}, e_theta = {float(vector[1]):.2f}")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,52 @@
+"""The Gymnasium adapter (env checker) and the CLI's layout and bench commands."""
+
+import json
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+import multihyrl  # noqa: F401  (registers the env id)
+from multihyrl.cli import main
+
+
+def test_env_checker_passes():
+    env = gym.make("MultiHyRL/BirdsEyeView-v0", layout="paper-8", render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, _ = env.reset(seed=0)
+    assert obs["image"].shape == (1, 64, 64) and obs["image"].dtype == np.uint8
+    assert obs["vector"].dtype == np.float32
+    frame = env.render()
+    assert frame.shape[-1] == 3 and frame.dtype == np.uint8
+    total = 0
+    for _ in range(210):
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        total += r
+        if term or trunc:
+            break
+    assert term or trunc
+
+
+def test_layout_show_and_validate(tmp_path, capsys):
+    out = tmp_path / "l.png"
+    assert main(["layout", "show", "paper-10", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert main(["layout", "validate", "paper-8"]) == 0
+
+
+def test_bad_input_exits_cleanly(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"centres": [[0, 0], [0.5, 0]]}))
+    for args in (["layout", "validate", str(bad)], ["layout", "show", "nope", "--out", str(tmp_path / "x.png")]):
+        proc = subprocess.run([sys.executable, "-m", "multihyrl.cli", *args], capture_output=True, text=True)
+        assert proc.returncode == 2
+        assert "Traceback" not in proc.stderr and proc.stderr.startswith("multihyrl: error:")
+
+
+def test_bench_env_json(tmp_path):
+    path = tmp_path / "b.json"
+    assert main(["bench", "env", "--batch-size", "32", "--steps", "10", "--repeats", "1", "--json", str(path)]) == 0
+    data = json.loads(path.read_text())
+    assert data["env_steps_per_s"] > 0 and data["batch_size"] == 32 and "versions" in data
