@@ -109,6 +109,57 @@ def cmd_bench_env(args) -> None:
     write_json(bench_env(cfg), args.json)
 
 
+# ----------------------------------------------------------------------------------- train
+def _ppo_config(args):
+    from .learning.ppo import PRESETS, PPOConfig
+
+    if args.config in PRESETS:
+        cfg = PRESETS[args.config]
+    else:
+        try:
+            cfg = PPOConfig.from_dict(json.loads(Path(args.config).read_text()))
+        except OSError as exc:
+            raise MultiHyRLError(f"--config: not a preset ({sorted(PRESETS)}) and not readable: {exc.strerror}") from None
+        except (ValueError, TypeError) as exc:
+            raise MultiHyRLError(f"--config '{args.config}': not a valid PPO config ({exc})") from None
+    changes = {}
+    for item in args.set or []:
+        key, _, value = item.partition("=")
+        if not hasattr(cfg, key) or key in ("network", "env"):
+            raise MultiHyRLError(f"--set {item}: unknown PPO field '{key}'")
+        kind = type(getattr(cfg, key))
+        try:
+            changes[key] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+        except ValueError:
+            raise MultiHyRLError(f"--set {item}: '{value}' is not a {kind.__name__}") from None
+    if args.steps is not None:
+        changes["total_steps"] = args.steps
+    cfg = cfg.replace(**changes)
+    if cfg.total_steps <= 0 or cfg.rollout_size % cfg.minibatch_size:
+        raise MultiHyRLError("total_steps must be > 0 and n_envs * n_steps a multiple of minibatch_size")
+    return cfg
+
+
+def cmd_train_normal(args) -> None:
+    from .learning.train import run_training
+
+    cfg = _ppo_config(args)
+    command = "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
+    path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                        name="normal", command=command, progress=not args.no_progress)
+    print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
+
+
+def cmd_check_normal(args) -> None:
+    from .artifacts import load_policy
+    from .learning.check import canonical_check
+
+    policy = load_policy(args.agent)
+    result = canonical_check(policy, episodes=args.episodes, seed=args.seed)
+    result["agent"] = str(args.agent)
+    write_json(result, args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -137,6 +188,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extent", type=float, default=7.0, help="centres in [-extent, extent]^2")
     p.add_argument("--out", metavar="JSON")
     p.set_defaults(func=cmd_layout_random)
+
+    train = sub.add_parser("train", help="train agents with PPO (background-friendly, resumable)")
+    tsub = train.add_subparsers(dest="train_command", required=True, metavar="AGENT")
+    p = tsub.add_parser("normal", help="the normal agent of Sec. 3.2 in the canonical setting")
+    p.add_argument("--steps", type=int, help="total env steps (default: the config's, 5,000,000 for paper)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/normal", metavar="DIR")
+    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override one PPO field (repeatable)")
+    p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
+    p.set_defaults(func=cmd_train_normal)
+
+    check = sub.add_parser("check", help="sanity checks of trained agents")
+    csub = check.add_subparsers(dest="check_command", required=True, metavar="AGENT")
+    p = csub.add_parser("normal", help="canonical setting, no noise: fraction reaching p*, touching the obstacle")
+    p.add_argument("--agent", default="normal", help="shipped agent name or path (default: the shipped normal agent)")
+    p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=cmd_check_normal)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")

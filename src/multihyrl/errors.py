@@ -7,3 +7,7 @@ class MultiHyRLError(Exception):
 
 class LayoutError(MultiHyRLError):
     """An obstacle layout is malformed or violates a property it does not declare relaxed."""
+
+
+class CheckpointError(MultiHyRLError):
+    """A checkpoint or agent file is missing, corrupt, or does not match the architecture."""

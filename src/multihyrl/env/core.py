@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -165,27 +165,33 @@ def step_autoreset(key, state: EnvState, action, params: EnvParams, config: EnvC
     """
     nxt, rew, terminated, truncated, info = transition(state, action, params, config)
     done = terminated | truncated
-    nxt = _select(done, initial_state(key, params, config), nxt)
+    nxt = select_where(done, initial_state(key, params, config), nxt)
     return nxt, get_obs(nxt, params, config), rew, done, {**info, "terminated": terminated, "truncated": truncated}
 
 
 def batch_step_autoreset(keys, state: EnvState, action, params: EnvParams, config: EnvConfig = PAPER):
     """`step_autoreset` over a leading batch axis, drawing fresh starts only when needed.
 
-    Identical results to `jax.vmap(step_autoreset)`; the start sampler runs (for the whole
-    batch) only on steps where some episode ended, which skips it on most steps.
+    Identical results to `jax.vmap(step_autoreset)` with the same keys; the start sampler
+    runs (for the whole batch) only on steps where some episode ended.
     """
     nxt, rew, terminated, truncated, info = jax.vmap(transition, in_axes=(0, 0, None, None))(
         state, action, params, config)
     done = terminated | truncated
-    nxt = jax.lax.cond(
-        jnp.any(done),
-        lambda: _select(done, jax.vmap(initial_state, in_axes=(0, None, None))(keys, params, config), nxt),
-        lambda: nxt)
+    nxt = reset_where_done(done, lambda: jax.vmap(initial_state, in_axes=(0, None, None))(keys, params, config), nxt)
     obs = jax.vmap(get_obs, in_axes=(0, None, None))(nxt, params, config)
     return nxt, obs, rew, done, {**info, "terminated": terminated, "truncated": truncated}
 
 
-def _select(mask, new: EnvState, old: EnvState) -> EnvState:
+def reset_where_done(done, fresh_states: Callable[[], EnvState], state: EnvState) -> EnvState:
+    """Batched auto-reset: finished episodes take a fresh state from `fresh_states()`.
+
+    `fresh_states` is only evaluated (under `lax.cond`) when some episode in the batch ended.
+    """
+    return jax.lax.cond(jnp.any(done), lambda: select_where(done, fresh_states(), state), lambda: state)
+
+
+def select_where(mask, new: EnvState, old: EnvState) -> EnvState:
+    """Per batch element, `new` where mask else `old`."""
     return jax.tree_util.tree_map(lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - mask.ndim)), a, b),
                                   new, old)

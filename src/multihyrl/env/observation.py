@@ -49,24 +49,41 @@ def obstacles_in_body_frame(layout: Layout, position, heading, t=0.0):
     return dx, dy, radii
 
 
+def _inside_terms(layout: Layout, position, heading, t, config: EnvConfig):
+    """Per visible obstacle k: row_room[k] = r_k^2 - (y_i - dy_k)^2 and col_sq[k] = (x_j - dx_k)^2.
+
+    A pixel (i, j) is inside obstacle k when col_sq[k][j] < row_room[k][i] (strict), so the
+    per-pixel test of Sec. 3.1's image separates into a row term and a column term.
+    Shapes (k, ..., n_res).
+    """
+    dx, dy, radii = obstacles_in_body_frame(layout, position, heading, t)
+    grid = jnp.asarray(config.pixel_coordinates, jnp.float32)
+    dx, dy, radii = (jnp.moveaxis(a, -1, 0)[..., None] for a in (dx, dy, radii))
+    return radii**2 - (grid - dy) ** 2, (grid - dx) ** 2
+
+
 def render_image(layout: Layout, position, heading, t=0.0, config: EnvConfig = PAPER):
     """The binary image of Sec. 3.1, shape (..., n_res, n_res), uint8 0/1.
 
     Pixel (i, j) shows the world point p' + Rot(theta') (x_j, y_i), x = y = (w_bev/2)
     linspace(-1, 1, n_res): rows are body y (row 0 = right, last row = left), columns body x
     (column 0 = behind, last column = ahead). A pixel is 1 when its point lies strictly inside
-    an obstacle. Per obstacle the test (x_j - dx)^2 < r^2 - (y_i - dy)^2 separates into a
-    row term and a column term, so a pixel costs one compare.
+    an obstacle; only the `max_visible` nearest obstacles can be, and only they are tested.
     """
-    dx, dy, radii = obstacles_in_body_frame(layout, position, heading, t)
-    grid = jnp.asarray(config.pixel_coordinates, jnp.float32)
-    image = None
-    for k in range(dx.shape[-1]):
-        row_room = radii[..., k, None] ** 2 - (grid - dy[..., k, None]) ** 2  # (..., rows)
-        col_sq = (grid - dx[..., k, None]) ** 2  # (..., cols)
-        inside = col_sq[..., None, :] < row_room[..., :, None]
-        image = inside if image is None else image | inside
-    return image.astype(jnp.uint8)
+    row_room, col_sq = _inside_terms(layout, position, heading, t, config)
+    inside = col_sq[..., None, :] < row_room[..., :, None]  # (k, ..., rows, cols)
+    return jnp.any(inside, axis=0).astype(jnp.uint8) if inside.shape[0] > 1 else inside[0].astype(jnp.uint8)
+
+
+def render_image_batch_last(layout: Layout, position, heading, t=0.0, config: EnvConfig = PAPER):
+    """The same images for a batch (B,) of poses, laid out (n_res, n_res, B) as float32 0/1.
+
+    The network's convolution runs along a contiguous batch axis (learning.networks); rendering
+    straight into that layout avoids a transpose that XLA may turn into a strided layout.
+    """
+    row_room, col_sq = _inside_terms(layout, position, heading, t, config)  # (k, B, n)
+    inside = jnp.moveaxis(col_sq, -1, -2)[:, None, :, :] < jnp.moveaxis(row_room, -1, -2)[:, :, None, :]
+    return jnp.any(inside, axis=0).astype(jnp.float32)
 
 
 def observe(layout: Layout, setpoint, position, heading, t=0.0, config: EnvConfig = PAPER):

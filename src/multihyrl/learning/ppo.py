@@ -1,0 +1,286 @@
+"""PPO (App. A.1, Table 1, DESIGN.md §3), PureJaxRL style, readable top to bottom.
+
+`make_train(config)` returns `init(key) -> Runner`, `update(runner) -> (runner, metrics)`
+(one rollout of n_envs x n_steps plus n_epochs of minibatch updates, all jitted) and
+`train(key)` (every update in one `lax.scan`). The semantics are Stable-Baselines3's PPO,
+the authors' stack: clipped surrogate, GAE, value MSE, entropy bonus, advantages
+normalised per minibatch (unbiased std), global grad-norm clipping, Adam(eps 1e-5),
+orthogonal init; sampled actions are clipped by the env while the log-probability is that
+of the unclipped sample. The horizon ends an episode without bootstrapping, as in the
+authors' env (DESIGN.md §2).
+
+Observations are a function of the env state (gymnax): a `Transition` stores the state and
+the update re-renders the image, batch-last, from it. That is exact (the same function
+produced the rollout's observation) and cheaper than storing and gathering 4 KB per step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from .. import env as E
+from .. import layouts
+from ..config import PAPER, EnvConfig
+from .networks import (NetworkConfig, Params, actor_critic, actor_critic_batch_last, gaussian_entropy,
+                       gaussian_log_prob, init_params)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Every PPO hyper-parameter (Table 1 + the SB3 defaults the authors ran with)."""
+
+    total_steps: int = 5_000_000
+    n_envs: int = 8
+    n_steps: int = 2048
+    n_epochs: int = 10
+    minibatch_size: int = 64
+    learning_rate: float = 1e-4
+    adam_eps: float = 1e-5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.001
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantage: bool = True
+    layout: str = "canonical"
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    env: EnvConfig = PAPER
+
+    @property
+    def rollout_size(self) -> int:
+        return self.n_envs * self.n_steps
+
+    @property
+    def n_minibatches(self) -> int:
+        return self.rollout_size // self.minibatch_size
+
+    @property
+    def n_updates(self) -> int:
+        """Rollouts needed to reach total_steps (SB3 stops at the first rollout past it)."""
+        return max(1, math.ceil(self.total_steps / self.rollout_size))
+
+    def replace(self, **changes) -> "PPOConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PPOConfig":
+        data = dict(data)
+        network = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                   for k, v in data.pop("network", {}).items()})
+        env = EnvConfig(**data.pop("env", {}))
+        return cls(network=network, env=env, **data)
+
+
+PRESETS = {"paper": PPOConfig()}
+"""Named configurations (`--config paper`)."""
+
+
+class Transition(NamedTuple):
+    """One env step of a rollout. The observation is `get_obs(state)`."""
+
+    state: E.EnvState
+    action: Any
+    log_prob: Any
+    value: Any
+    reward: Any
+    done: Any
+    # statistics of the episodes that ended at this step (masked by `done`)
+    episode_return: Any
+    episode_length: Any
+    episode_reached: Any
+    episode_touched: Any
+
+
+class Runner(NamedTuple):
+    """Everything a training run carries between updates (saved whole for `--resume`)."""
+
+    params: Params
+    opt_state: Any
+    env_state: E.EnvState
+    obs: E.Observation
+    key: Any
+    episode_return: Any
+    episode_length: Any
+    episode_touched: Any
+    update: Any
+
+
+@dataclass(frozen=True)
+class Task:
+    """What PPO trains on: the env step (with auto-reset) and the start distribution.
+
+    The default is the paper's canonical task; Sec. 4.4's set-restricted tasks replace both.
+    """
+
+    params: E.EnvParams
+    env: EnvConfig
+    initial_state: Callable  # (key) -> EnvState
+    transition: Callable  # (state, action) -> (next_state, reward, terminated, truncated, info)
+
+    @classmethod
+    def standard(cls, layout: str | layouts.Layout, env: EnvConfig = PAPER) -> "Task":
+        params = E.EnvParams.of(layouts.load(layout))
+        return cls(params=params, env=env,
+                   initial_state=lambda key: E.initial_state(key, params, env),
+                   transition=lambda s, a: E.transition(s, a, params, env))
+
+    def observe(self, state: E.EnvState) -> E.Observation:
+        return E.get_obs(state, self.params, self.env)
+
+    def images_batch_last(self, state: E.EnvState):
+        """Images of a batch of states, laid out (H, W, B), uint8 0/1."""
+        t = state.step * self.env.dt
+        image = E.render_image_batch_last(self.params.layout, state.position, state.heading, t, self.env)
+        return image.astype(jnp.uint8)
+
+    def vectors(self, state: E.EnvState):
+        return E.error_vector(self.params.setpoint, state.position, state.heading)
+
+
+def gae(rewards, values, dones, last_value, gamma: float, lam: float):
+    """Generalised advantage estimation (eqs. 21-22), time-major arrays (T, n_envs).
+
+    dones[t] = the episode ended at step t, so nothing after it is bootstrapped.
+    Returns (advantages, returns = advantages + values).
+    """
+
+    def backward(carry, x):
+        next_advantage, next_value = carry
+        reward, value, done = x
+        alive = 1.0 - done
+        delta = reward + gamma * next_value * alive - value
+        advantage = delta + gamma * lam * alive * next_advantage
+        return (advantage, value), advantage
+
+    _, advantages = jax.lax.scan(backward, (jnp.zeros_like(last_value), last_value),
+                                 (rewards, values, dones.astype(jnp.float32)), reverse=True)
+    return advantages, advantages + values
+
+
+def ppo_loss(params: Params, batch, image_t, vector, cfg: PPOConfig):
+    """Clipped surrogate (eqs. 19-20, 23) + vf_coef * value MSE (eq. 17) - ent_coef * entropy."""
+    mean, log_std, value = actor_critic_batch_last(params, image_t, vector, cfg.network)
+    log_prob = gaussian_log_prob(mean, log_std, batch["action"])
+    log_ratio = log_prob - batch["log_prob"]
+    ratio = jnp.exp(log_ratio)
+    advantage = batch["advantage"]
+    if cfg.normalize_advantage:
+        advantage = (advantage - advantage.mean()) / (advantage.std(ddof=1) + 1e-8)
+    surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * advantage)
+    policy_loss = -surrogate.mean()
+    value_loss = jnp.mean((batch["return"] - value) ** 2)
+    entropy = gaussian_entropy(log_std)
+    loss = policy_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
+    stats = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+             "approx_kl": jnp.mean((ratio - 1) - log_ratio),
+             "clip_fraction": jnp.mean(jnp.abs(ratio - 1) > cfg.clip_range)}
+    return loss, stats
+
+
+def make_optimizer(cfg: PPOConfig):
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
+                       optax.adam(cfg.learning_rate, eps=cfg.adam_eps))
+
+
+def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | None = None):
+    """(init, update, train) for one PPO configuration; see the module docstring.
+
+    `init_from` starts from given parameters (footnote 8: pi_0 and pi_1 start from the normal agent).
+    """
+    task = task or Task.standard(cfg.layout, cfg.env)
+    optimizer = make_optimizer(cfg)
+    n_envs = cfg.n_envs
+
+    def batch_initial(key):
+        return jax.vmap(task.initial_state)(jax.random.split(key, n_envs))
+
+    def init(key) -> Runner:
+        k_params, k_env, key = jax.random.split(key, 3)
+        params = init_params(k_params, cfg.network) if init_from is None else jax.tree_util.tree_map(
+            jnp.asarray, init_from)
+        env_state = batch_initial(k_env)
+        zeros = jnp.zeros(n_envs, jnp.float32)
+        return Runner(params, optimizer.init(params), env_state, jax.vmap(task.observe)(env_state), key,
+                      zeros, jnp.zeros(n_envs, jnp.int32), jnp.zeros(n_envs, bool), jnp.int32(0))
+
+    def env_step(runner: Runner, _):
+        key, k_action, k_reset = jax.random.split(runner.key, 3)
+        mean, log_std, value = actor_critic(runner.params, runner.obs.image, runner.obs.vector, cfg.network)
+        action = mean + jnp.exp(log_std) * jax.random.normal(k_action, mean.shape)
+        log_prob = gaussian_log_prob(mean, log_std, action)
+        nxt, reward, terminated, truncated, info = jax.vmap(task.transition)(runner.env_state, action)
+        done = terminated | truncated
+        nxt = E.reset_where_done(done, lambda: batch_initial(k_reset), nxt)
+        obs = jax.vmap(task.observe)(nxt)
+        ep_return = runner.episode_return + reward
+        ep_length = runner.episode_length + 1
+        touched = runner.episode_touched | info["collision"]
+        transition = Transition(runner.env_state, action, log_prob, value, reward, done,
+                                ep_return, ep_length, info["reached"], touched)
+        runner = runner._replace(env_state=nxt, obs=obs, key=key,
+                                 episode_return=jnp.where(done, 0.0, ep_return),
+                                 episode_length=jnp.where(done, 0, ep_length),
+                                 episode_touched=jnp.where(done, False, touched))
+        return runner, transition
+
+    def update(runner: Runner):
+        runner, traj = jax.lax.scan(env_step, runner, None, length=cfg.n_steps)
+        _, _, last_value = actor_critic(runner.params, runner.obs.image, runner.obs.vector, cfg.network)
+        advantages, returns = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
+        flat = lambda x: x.reshape((cfg.rollout_size,) + x.shape[2:])  # noqa: E731
+        data = {"state": jax.tree_util.tree_map(flat, traj.state), "action": flat(traj.action),
+                "log_prob": flat(traj.log_prob), "advantage": flat(advantages), "return": flat(returns)}
+
+        def minibatch_step(carry, xs):
+            params, opt_state = carry
+            idx, image_t = xs
+            batch = jax.tree_util.tree_map(lambda x: x[idx], data)
+            vector = task.vectors(batch["state"])
+            grads, stats = jax.grad(ppo_loss, has_aux=True)(params, batch, image_t.astype(jnp.float32), vector, cfg)
+            updates, opt_state = optimizer.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), stats
+
+        def epoch(carry, key):
+            perm = jax.random.permutation(key, cfg.rollout_size)
+            idx = perm[: cfg.n_minibatches * cfg.minibatch_size].reshape(cfg.n_minibatches, cfg.minibatch_size)
+            # Render every minibatch's images up front, batch-last: computed inside the
+            # minibatch loop, XLA fuses the renderer into each of the convolution's shifted
+            # reads (forward and backward) and the update runs ~4x slower.
+            images = jax.vmap(task.images_batch_last)(jax.tree_util.tree_map(lambda x: x[idx], data["state"]))
+            return jax.lax.scan(minibatch_step, carry, (idx, images))
+
+        key, k_epochs = jax.random.split(runner.key)
+        (params, opt_state), stats = jax.lax.scan(epoch, (runner.params, runner.opt_state),
+                                                  jax.random.split(k_epochs, cfg.n_epochs))
+        runner = runner._replace(params=params, opt_state=opt_state, key=key, update=runner.update + 1)
+        n_done = jnp.sum(traj.done)
+        per_episode = lambda x: jnp.sum(jnp.where(traj.done, x, 0)) / jnp.maximum(n_done, 1)  # noqa: E731
+        values, rets = flat(traj.value), flat(returns)
+        metrics = {k: v.mean() for k, v in stats.items()}
+        metrics.update({
+            "episodes": n_done,
+            "mean_return": per_episode(traj.episode_return),
+            "mean_length": per_episode(traj.episode_length.astype(jnp.float32)),
+            "reached_fraction": per_episode(traj.episode_reached.astype(jnp.float32)),
+            "touched_fraction": per_episode(traj.episode_touched.astype(jnp.float32)),
+            "explained_variance": 1 - jnp.var(rets - values) / (jnp.var(rets) + 1e-8),
+            "std": jnp.exp(params["log_std"]).mean(),
+        })
+        return runner, metrics
+
+    def train(key):
+        runner = init(key)
+        return jax.lax.scan(lambda r, _: update(r), runner, None, length=cfg.n_updates)
+
+    return init, update, train

@@ -1,0 +1,130 @@
+"""The training driver behind `multihyrl train`: progress bar, checkpoints, resume, curves.
+
+Output folder layout:
+    agent.npz, agent.json     the trained agent (checkpoint format of `checkpoint.py`)
+    curve.csv, curve.png      one row per PPO update (steps, return, reached fraction, losses, ...)
+    checkpoint/run.{npz,json} the whole training state, written every `checkpoint_every`
+                              updates and on Ctrl-C; `--resume` continues from it bit-for-bit
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from ..errors import CheckpointError
+from .checkpoint import load_run, save_agent, save_run
+from .ppo import PPOConfig, Task, make_train
+
+CURVE_FIELDS = ["update", "steps", "wall_s", "env_steps_per_s", "episodes", "mean_return", "mean_length",
+                "reached_fraction", "touched_fraction", "policy_loss", "value_loss", "entropy", "approx_kl",
+                "clip_fraction", "explained_variance", "std"]
+
+
+def _write_curve(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def read_curve(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path) as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def plot_curve(rows: list[dict], out: Path, title: str) -> None:
+    from ..plots import _pyplot
+
+    if not rows:
+        return
+    plt = _pyplot()
+    steps = np.array([r["steps"] for r in rows]) / 1e6
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    axes[0].plot(steps, [r["mean_return"] for r in rows])
+    axes[0].set(xlabel="env steps (M)", ylabel="mean episode return", title=title)
+    axes[1].plot(steps, [r["reached_fraction"] for r in rows], label="reached p*")
+    axes[1].plot(steps, [r["touched_fraction"] for r in rows], label="touched obstacle")
+    axes[1].set(xlabel="env steps (M)", ylabel="fraction of episodes", ylim=(-0.02, 1.02))
+    axes[1].legend()
+    axes[2].plot(steps, [r["value_loss"] for r in rows], label="value loss")
+    axes[2].plot(steps, [r["std"] for r in rows], label="policy std")
+    axes[2].set(xlabel="env steps (M)", yscale="log")
+    axes[2].legend()
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
+def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
+                 task: Task | None = None, init_from=None, name: str = "normal", command: str = "",
+                 progress: bool = True, extra_meta: dict | None = None) -> Path:
+    """Train with PPO, writing the output folder described in the module docstring."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    ckpt = out / "checkpoint"
+    init, update, _ = make_train(cfg, task, init_from)
+    update = jax.jit(update)
+    runner = init(jax.random.PRNGKey(seed))
+    rows: list[dict] = []
+    run_meta = {"config": json.loads(json.dumps(cfg.to_dict())), "seed": seed, "name": name}
+    if (ckpt / "run.json").exists():
+        if not resume:
+            raise CheckpointError(f"'{out}' already holds a training run; pass --resume to continue it "
+                                  f"or choose another --out")
+        runner, info = load_run(ckpt, runner)
+        for key in ("config", "seed", "name"):
+            if info.get(key) != run_meta[key]:
+                raise CheckpointError(f"cannot resume '{out}': its {key} differs from this command's "
+                                      f"({info.get(key)!r} vs {run_meta[key]!r})")
+        rows = [r for r in read_curve(out / "curve.csv") if r["update"] <= int(runner.update)]
+    elif resume:
+        raise CheckpointError(f"nothing to resume in '{out}' (no checkpoint/run.json)")
+    out.mkdir(parents=True, exist_ok=True)
+    start = int(runner.update)
+    wall0 = rows[-1]["wall_s"] if rows else 0.0
+
+    def checkpoint() -> None:
+        save_run(ckpt, runner, **run_meta, update=int(runner.update))
+        _write_curve(out / "curve.csv", rows)
+        plot_curve(rows, out / "curve.png", f"{name} (seed {seed})")
+
+    bar = tqdm(total=cfg.n_updates * cfg.rollout_size, initial=start * cfg.rollout_size, unit="step",
+               unit_scale=True, disable=not progress, desc=f"train {name}", dynamic_ncols=True)
+    t_last = time.perf_counter()
+    try:
+        for u in range(start, cfg.n_updates):
+            runner, metrics = update(runner)
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            now = time.perf_counter()
+            dt, t_last = now - t_last, now
+            wall0 += dt
+            rows.append({"update": u + 1, "steps": (u + 1) * cfg.rollout_size, "wall_s": round(wall0, 3),
+                         "env_steps_per_s": cfg.rollout_size / dt, **{k: metrics[k] for k in CURVE_FIELDS[4:]}})
+            bar.update(cfg.rollout_size)
+            bar.set_postfix(sps=f"{cfg.rollout_size / dt:,.0f}", ret=f"{metrics['mean_return']:.1f}",
+                            reached=f"{metrics['reached_fraction']:.2f}")
+            if (u + 1) % checkpoint_every == 0:
+                checkpoint()
+    except KeyboardInterrupt:
+        checkpoint()
+        bar.close()
+        print(f"\ninterrupted: checkpoint saved at update {int(runner.update)}; continue with --resume")
+        raise
+    bar.close()
+    checkpoint()
+    meta = {"name": name, "seed": seed, "steps": int(runner.update) * cfg.rollout_size, "updates": int(runner.update),
+            "ppo_config": run_meta["config"], "command": command, **(extra_meta or {})}
+    return save_agent(out / "agent.npz", runner.params, cfg.network, **meta)
