@@ -160,6 +160,51 @@ def cmd_check_normal(args) -> None:
     write_json(result, args.json)
 
 
+# -------------------------------------------------------------------------------- evaluate
+def cmd_evaluate(args) -> None:
+    import time
+
+    from .experiments import make_controller
+    from .sim import PAPER_NOISE, SimConfig, SquareWave, evaluate, outcome_table, parse_ics, plot_evaluations
+
+    layout = _load_layout(args.layout)
+    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else tuple(float(v) for v in layout.setpoint)
+    noise = [_floats(n, 2, "--noise") for n in args.noise] if args.noise else list(PAPER_NOISE)
+    if any(v < 0 for n in noise for v in n):
+        raise MultiHyRLError("--noise magnitudes must be >= 0")
+    starts = parse_ics(args.ics, setpoint)
+    controller = make_controller(args.agent)
+    cfg = SimConfig(record_trajectory=bool(args.plot), substeps=args.substeps)
+    t0 = time.perf_counter()
+    ev = evaluate(controller, layout, [SquareWave(*n) for n in noise], starts, seed=args.seed, agent=args.agent,
+                  setpoint=setpoint, cfg=cfg)
+    seconds = time.perf_counter() - t0
+    print(outcome_table(ev), file=sys.stderr)
+    print(f"{len(starts) * len(noise)} episodes in {seconds:.1f} s", file=sys.stderr)
+    if args.plot:
+        print(f"wrote {plot_evaluations([ev], args.plot)}", file=sys.stderr)
+    doc = ev.to_json()
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr)
+    else:
+        print(json.dumps({k: v for k, v in doc.items() if k != "settings"} | {
+            "settings": [{k: v for k, v in s.items() if k != "episodes"} for s in doc["settings"]]}, indent=1))
+
+
+def cmd_experiment(args) -> None:
+    from . import experiments
+
+    if args.name == "fig3":
+        result = experiments.fig3(args.out, agent=args.agent[0], seed=args.seed)
+    else:
+        result = experiments.fig6(args.out, agents=tuple(args.agent), seed=args.seed)
+    print(Path(result["table"]).read_text())
+    print(f"{result['episodes']} episodes in {result['seconds']:.1f} s; wrote {result['figure']}, "
+          f"{result['table']}, {result['csv']}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -211,6 +256,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_check_normal)
 
+    p = sub.add_parser("evaluate", help="sample-and-hold closed-loop evaluation under measurement noise (App. B.4)")
+    p.add_argument("--layout", required=True, metavar="NAME|FILE")
+    p.add_argument("--agent", default="normal", help="shipped agent name or agent file")
+    p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI",
+                   help="square-wave noise of eq. 15 (repeatable; default: the paper's four settings)")
+    p.add_argument("--ics", default="paper", help="paper | circle:R:N | grid:XMIN:XMAX:YMIN:YMAX:N | FILE")
+    p.add_argument("--setpoint", metavar="X,Y")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--substeps", type=int, default=10, help="event-detection chords per 50 ms hold")
+    p.add_argument("--json", metavar="PATH", help="full per-episode results")
+    p.add_argument("--plot", metavar="PNG", help="trajectory panels, one per noise setting")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("experiment", help="reproduce a paper figure with tables")
+    p.add_argument("name", choices=["fig3", "fig6"])
+    p.add_argument("--agent", action="append", help="agent(s) to run (default: normal)")
+    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_experiment)
+
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")
     p = bsub.add_parser("env", help="batched reset+step with images, env-steps/s")
@@ -227,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "func", None) is cmd_experiment and not args.agent:
+        args.agent = ["normal"]
     try:
         args.func(args)
     except MultiHyRLError as exc:

@@ -28,7 +28,7 @@ import optax
 from .. import env as E
 from .. import layouts
 from ..config import PAPER, EnvConfig
-from .networks import (NetworkConfig, Params, actor_critic, actor_critic_batch_last, gaussian_entropy,
+from .networks import (NetworkConfig, Params, actor_critic_batch_last, gaussian_entropy,
                        gaussian_log_prob, init_params)
 
 
@@ -108,7 +108,7 @@ class Runner(NamedTuple):
     params: Params
     opt_state: Any
     env_state: E.EnvState
-    obs: E.Observation
+    obs: Any  # (image (H, W, n_envs) uint8, vector (n_envs, 2)) of env_state
     key: Any
     episode_return: Any
     episode_length: Any
@@ -134,9 +134,6 @@ class Task:
         return cls(params=params, env=env,
                    initial_state=lambda key: E.initial_state(key, params, env),
                    transition=lambda s, a: E.transition(s, a, params, env))
-
-    def observe(self, state: E.EnvState) -> E.Observation:
-        return E.get_obs(state, self.params, self.env)
 
     def images_batch_last(self, state: E.EnvState):
         """Images of a batch of states, laid out (H, W, B), uint8 0/1."""
@@ -168,17 +165,23 @@ def gae(rewards, values, dones, last_value, gamma: float, lam: float):
     return advantages, advantages + values
 
 
+def normalize(advantage):
+    """Per-minibatch advantage normalisation (SB3: unbiased std, eps 1e-8)."""
+    return (advantage - advantage.mean()) / (advantage.std(ddof=1) + 1e-8)
+
+
+def clipped_surrogate(ratio, advantage, clip_range: float):
+    """L^CLIP of eqs. 20 and 23, as a loss to minimise: -mean(min(r A, clip(r, 1-eps, 1+eps) A))."""
+    return -jnp.mean(jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_range, 1 + clip_range) * advantage))
+
+
 def ppo_loss(params: Params, batch, image_t, vector, cfg: PPOConfig):
-    """Clipped surrogate (eqs. 19-20, 23) + vf_coef * value MSE (eq. 17) - ent_coef * entropy."""
+    """Clipped surrogate + vf_coef * value MSE (eq. 17) - ent_coef * entropy (SB3's PPO loss)."""
     mean, log_std, value = actor_critic_batch_last(params, image_t, vector, cfg.network)
-    log_prob = gaussian_log_prob(mean, log_std, batch["action"])
-    log_ratio = log_prob - batch["log_prob"]
+    log_ratio = gaussian_log_prob(mean, log_std, batch["action"]) - batch["log_prob"]
     ratio = jnp.exp(log_ratio)
-    advantage = batch["advantage"]
-    if cfg.normalize_advantage:
-        advantage = (advantage - advantage.mean()) / (advantage.std(ddof=1) + 1e-8)
-    surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * advantage)
-    policy_loss = -surrogate.mean()
+    advantage = normalize(batch["advantage"]) if cfg.normalize_advantage else batch["advantage"]
+    policy_loss = clipped_surrogate(ratio, advantage, cfg.clip_range)
     value_loss = jnp.mean((batch["return"] - value) ** 2)
     entropy = gaussian_entropy(log_std)
     loss = policy_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
@@ -202,6 +205,13 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
     optimizer = make_optimizer(cfg)
     n_envs = cfg.n_envs
 
+    def observe(state):
+        return task.images_batch_last(state), task.vectors(state)
+
+    def policy_value(params, obs):
+        image_t, vector = obs
+        return actor_critic_batch_last(params, image_t.astype(jnp.float32), vector, cfg.network)
+
     def batch_initial(key):
         return jax.vmap(task.initial_state)(jax.random.split(key, n_envs))
 
@@ -211,18 +221,18 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
             jnp.asarray, init_from)
         env_state = batch_initial(k_env)
         zeros = jnp.zeros(n_envs, jnp.float32)
-        return Runner(params, optimizer.init(params), env_state, jax.vmap(task.observe)(env_state), key,
+        return Runner(params, optimizer.init(params), env_state, observe(env_state), key,
                       zeros, jnp.zeros(n_envs, jnp.int32), jnp.zeros(n_envs, bool), jnp.int32(0))
 
     def env_step(runner: Runner, _):
         key, k_action, k_reset = jax.random.split(runner.key, 3)
-        mean, log_std, value = actor_critic(runner.params, runner.obs.image, runner.obs.vector, cfg.network)
+        mean, log_std, value = policy_value(runner.params, runner.obs)
         action = mean + jnp.exp(log_std) * jax.random.normal(k_action, mean.shape)
         log_prob = gaussian_log_prob(mean, log_std, action)
         nxt, reward, terminated, truncated, info = jax.vmap(task.transition)(runner.env_state, action)
         done = terminated | truncated
         nxt = E.reset_where_done(done, lambda: batch_initial(k_reset), nxt)
-        obs = jax.vmap(task.observe)(nxt)
+        obs = observe(nxt)
         ep_return = runner.episode_return + reward
         ep_length = runner.episode_length + 1
         touched = runner.episode_touched | info["collision"]
@@ -236,7 +246,7 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
 
     def update(runner: Runner):
         runner, traj = jax.lax.scan(env_step, runner, None, length=cfg.n_steps)
-        _, _, last_value = actor_critic(runner.params, runner.obs.image, runner.obs.vector, cfg.network)
+        _, _, last_value = policy_value(runner.params, runner.obs)
         advantages, returns = gae(traj.reward, traj.value, traj.done, last_value, cfg.gamma, cfg.gae_lambda)
         flat = lambda x: x.reshape((cfg.rollout_size,) + x.shape[2:])  # noqa: E731
         data = {"state": jax.tree_util.tree_map(flat, traj.state), "action": flat(traj.action),

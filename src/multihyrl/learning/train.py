@@ -116,6 +116,10 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
             bar.update(cfg.rollout_size)
             bar.set_postfix(sps=f"{cfg.rollout_size / dt:,.0f}", ret=f"{metrics['mean_return']:.1f}",
                             reached=f"{metrics['reached_fraction']:.2f}")
+            if not progress:  # one log line per update instead of the bar
+                print(f"update {u + 1}/{cfg.n_updates} steps {(u + 1) * cfg.rollout_size} "
+                      f"sps {cfg.rollout_size / dt:.0f} return {metrics['mean_return']:.2f} "
+                      f"reached {metrics['reached_fraction']:.3f} touched {metrics['touched_fraction']:.3f}", flush=True)
             if (u + 1) % checkpoint_every == 0:
                 checkpoint()
     except KeyboardInterrupt:

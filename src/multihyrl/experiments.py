@@ -1,0 +1,95 @@
+"""One entry per paper figure: `multihyrl experiment fig3 | fig6`.
+
+Each writes, under its output folder, the figure (PNG), a Markdown and a CSV table of every
+outcome class per setting, and a JSON with the full per-episode records, the agent, the seed
+and the command's settings.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+from . import layouts
+from .artifacts import agent_path, load_policy
+from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate,
+                  parse_ics, plot_evaluations)
+
+
+def make_controller(agent: str):
+    """A controller from an agent name (`normal`) or an agent file."""
+    return PolicyController(load_policy(agent), name=str(agent))
+
+
+def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
+    rows = []
+    for ev in evaluations:
+        for i, attack in enumerate(ev.attacks):
+            c = ev.counts(i)
+            arr = ev.setting(i)
+            row = {"agent": ev.agent, "layout": ev.layout.name, "eps_p": float(attack.eps_p),
+                   "eps_xi": float(attack.eps_xi), **c,
+                   "success_rate": (c["reached"] + c["settled"]) / ev.n_starts,
+                   "mean_time": round(float(arr["time"].mean()), 3),
+                   "mean_final_distance": round(float(arr["final_distance"].mean()), 4),
+                   "mean_u_r_sign_changes": round(float(arr["u_r_sign_changes"].mean()), 2)}
+            for k in ("q_switches", "lambda_switches"):
+                if k in arr:
+                    row[f"mean_{k}"] = round(float(arr[k].mean()), 2)
+            rows.append(row)
+    return rows
+
+
+def write_tables(rows: list[dict], out: Path, stem: str) -> tuple[Path, Path]:
+    fields = list(rows[0])
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    with open(out / f"{stem}.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
+    lines += ["| " + " | ".join(str(r.get(k, "")) for k in fields) + " |" for r in rows]
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    return out / f"{stem}.csv", out / f"{stem}.md"
+
+
+def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "paper", seed: int = 0,
+             out: str | Path, stem: str, record: bool = True) -> dict:
+    """Every agent x layout x noise setting; figure, tables and JSON under `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = SimConfig(record_trajectory=record)
+    attacks = [SquareWave(*e) for e in noise]
+    evaluations = []
+    start = time.perf_counter()
+    for layout_name in layout_names:
+        layout = layouts.load(layout_name)
+        starts = parse_ics(ics, layout.setpoint)
+        for agent in agents:
+            evaluations.append(evaluate(make_controller(agent), layout, attacks, starts, seed=seed, agent=agent,
+                                        cfg=cfg))
+    seconds = time.perf_counter() - start
+    rows = summary_rows(evaluations)
+    csv_path, md_path = write_tables(rows, out, stem)
+    fig = plot_evaluations(evaluations, out / f"{stem}.png",
+                           titles=[f"{ev.agent}, {ev.layout.name}" for ev in evaluations for _ in ev.attacks])
+    doc = {"experiment": stem, "agents": {a: str(agent_path(a)) for a in agents}, "layouts": layout_names,
+           "noise": [list(e) for e in noise], "ics": ics, "seed": seed, "seconds": seconds,
+           "episodes": sum(ev.n_starts * len(ev.attacks) for ev in evaluations), "summary": rows,
+           "results": [ev.to_json() for ev in evaluations]}
+    (out / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    return {"figure": str(fig), "table": str(md_path), "csv": str(csv_path), "seconds": seconds,
+            "episodes": doc["episodes"], "rows": rows}
+
+
+def fig3(out: str | Path, agent: str = "normal", seed: int = 0) -> dict:
+    """Fig. 3: the normal agent on `paper-4` without noise and with position noise eps_p = 0.2."""
+    return run_grid([agent], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], seed=seed, out=out, stem="fig3")
+
+
+def fig6(out: str | Path, agents: tuple[str, ...] = ("normal",), seed: int = 0) -> dict:
+    """Fig. 6: `paper-8` and `paper-10` under the four noise settings of Sec. 5."""
+    return run_grid(list(agents), ["paper-8", "paper-10"], PAPER_NOISE, seed=seed, out=out, stem="fig6")

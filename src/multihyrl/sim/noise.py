@@ -1,0 +1,110 @@
+"""Measurement noise and attacks on the observation (eq. 15, App. B.4 eq. 35, DESIGN.md §7).
+
+An attack returns, at every sample k, a perturbation (dp (2,), dtheta) of the *perceived*
+state: p' = p + dp, theta' = theta + dtheta (rotating xi by dtheta is eq. 15's
+(Rot(m eps_xi) - I) xi). It sees the sample index, a PRNG key, the true state and the
+controller (with its logic state), so adaptive attacks fit the same interface:
+
+    class MyAttack(Attack):
+        def perturbation(self, k, key, position, heading, controller, logic):
+            ...
+            return dp, dtheta
+
+Attacks are pytrees (their magnitudes are array leaves), so one compiled simulation runs
+many settings in one batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+
+class Attack:
+    """Base class: no perturbation. Subclasses override `perturbation`."""
+
+    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+        return jnp.zeros(2, jnp.float32), jnp.float32(0.0)
+
+    @property
+    def label(self) -> str:
+        return type(self).__name__
+
+
+def square_wave_sign(k):
+    """m_sgn at sample k: sgn(cos(pi t / dt)) at t = k dt = (-1)^k, so -1, +1, -1, ... from k = 1.
+
+    Sample 0 (t = 0) is noiseless (DESIGN.md §7); this returns 0 there.
+    """
+    k = jnp.asarray(k)
+    return jnp.where(k == 0, 0.0, jnp.where(k % 2 == 1, -1.0, 1.0)).astype(jnp.float32)
+
+
+@dataclass(frozen=True)
+class SquareWave(Attack):
+    """The paper's noise, eq. 15: position (+m eps_p, -m eps_p), heading rotated by m eps_xi."""
+
+    eps_p: float = 0.0
+    eps_xi: float = 0.0
+
+    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+        m = square_wave_sign(k)
+        return jnp.stack([m * self.eps_p, -m * self.eps_p]).astype(jnp.float32), (m * self.eps_xi).astype(jnp.float32)
+
+    @property
+    def label(self) -> str:
+        return f"square({float(self.eps_p):g},{float(self.eps_xi):g})"
+
+
+@dataclass(frozen=True)
+class UniformNoise(Attack):
+    """i.i.d. uniform noise in the same box as eq. 35: dp in [-eps_p, eps_p]^2, dtheta in [-eps_xi, eps_xi].
+
+    Sample 0 is noiseless, as for the square wave.
+    """
+
+    eps_p: float = 0.0
+    eps_xi: float = 0.0
+
+    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+        u = jax.random.uniform(key, (3,), minval=-1.0, maxval=1.0) * (jnp.asarray(k) > 0)
+        return (u[:2] * self.eps_p).astype(jnp.float32), (u[2] * self.eps_xi).astype(jnp.float32)
+
+    @property
+    def label(self) -> str:
+        return f"uniform({float(self.eps_p):g},{float(self.eps_xi):g})"
+
+
+@dataclass(frozen=True)
+class ConstantBias(Attack):
+    """A constant offset (dx, dy, dtheta) on every sample after t = 0."""
+
+    dx: float = 0.0
+    dy: float = 0.0
+    dtheta: float = 0.0
+
+    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+        on = (jnp.asarray(k) > 0).astype(jnp.float32)
+        return jnp.stack([self.dx * on, self.dy * on]).astype(jnp.float32), jnp.float32(self.dtheta) * on
+
+    @property
+    def label(self) -> str:
+        return f"bias({float(self.dx):g},{float(self.dy):g},{float(self.dtheta):g})"
+
+
+for _cls, _fields in ((SquareWave, ["eps_p", "eps_xi"]), (UniformNoise, ["eps_p", "eps_xi"]),
+                      (ConstantBias, ["dx", "dy", "dtheta"])):
+    jax.tree_util.register_dataclass(_cls, data_fields=_fields, meta_fields=[])
+
+PAPER_NOISE = ((0.0, 0.0), (0.2, 0.0), (0.0, 0.3), (0.05, 0.1))
+"""Sec. 5's settings (a)-(d) as (eps_p, eps_xi)."""
+
+
+def stack(attacks: list[Attack]) -> Attack:
+    """Attacks of one type stacked along a leading batch axis (for `jax.vmap`)."""
+    kinds = {type(a) for a in attacks}
+    if len(kinds) != 1:
+        raise ValueError("attacks batched together must be of one type")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x, jnp.float32) for x in xs]), *attacks)

@@ -1,0 +1,134 @@
+"""Sample-and-hold evaluation: eq. 15, hold semantics, outcome classification, batching."""
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from multihyrl import layouts
+from multihyrl.env import integrate
+from multihyrl.sim import (ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate, parse_ics,
+                           square_wave_sign)
+from multihyrl.sim.evaluate import _simulate_jit
+
+
+@dataclass(frozen=True)
+class Scripted:
+    """Test controller: action = base + ramp * k at sample k (k kept in its logic state)."""
+
+    base: tuple = (1.0, 0.0)
+    ramp: tuple = (0.0, 0.0)
+    name: str = "scripted"
+
+    def init(self, keys, position, heading, layout, setpoint):
+        return {"k": jnp.zeros(position.shape[0], jnp.int32), "seen": jnp.zeros_like(position)}
+
+    def act(self, logic, obs, position, heading, t, layout, setpoint):
+        k = logic["k"].astype(jnp.float32)[:, None]
+        action = jnp.asarray(self.base, jnp.float32) + jnp.asarray(self.ramp, jnp.float32) * k
+        return action, {"k": logic["k"] + 1, "seen": position}
+
+
+jax.tree_util.register_dataclass(Scripted, data_fields=[], meta_fields=["base", "ramp", "name"])
+
+EMPTY = layouts.Layout(centres=[(9.0, 9.0)], radii=0.3, name="far")
+
+
+def run(controller, layout, starts, attack=SquareWave(0.0, 0.0), cfg=SimConfig(record_trajectory=True)):
+    starts = jnp.asarray(starts, jnp.float32)
+    n = starts.shape[0]
+    batched = jax.tree_util.tree_map(lambda x: jnp.full((n,), x, jnp.float32), attack)
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    return jax.tree_util.tree_map(np.asarray, _simulate_jit(controller, layout, jnp.asarray(layout.setpoint),
+                                                            starts, batched, keys, cfg))
+
+
+def test_square_wave_sequence_and_perturbation():
+    np.testing.assert_array_equal(np.asarray(square_wave_sign(jnp.arange(6))), [0, -1, 1, -1, 1, -1])
+    # eq. 15: m_sgn(t) = sgn(cos(pi t / dt)) at t = k dt for k >= 1
+    k = np.arange(1, 50)
+    np.testing.assert_array_equal(np.asarray(square_wave_sign(k)), np.where(np.cos(np.pi * k) >= 0, 1.0, -1.0))
+    a = SquareWave(0.2, 0.3)
+    dp, dth = a.perturbation(1, None, None, None)
+    np.testing.assert_allclose(np.asarray(dp), [-0.2, 0.2]) and np.testing.assert_allclose(float(dth), -0.3)
+    dp, dth = a.perturbation(2, None, None, None)
+    np.testing.assert_allclose(np.asarray(dp), [0.2, -0.2])
+    dp, dth = a.perturbation(0, None, None, None)
+    assert float(jnp.abs(dp).sum()) == 0 and float(dth) == 0
+    dp, dth = UniformNoise(0.1, 0.2).perturbation(3, jax.random.PRNGKey(0), None, None)
+    assert float(jnp.abs(dp).max()) <= 0.1 and abs(float(dth)) <= 0.2
+    dp, dth = ConstantBias(0.1, -0.1, 0.05).perturbation(3, None, None, None)
+    np.testing.assert_allclose(np.asarray(dp), [0.1, -0.1])
+
+
+def test_controller_sees_the_perturbed_position():
+    cfg = SimConfig(horizon=3, record_trajectory=True)
+    out = run(Scripted(base=(0.0, 0.0)), EMPTY, [[3.0, 3.0, 0.0]], SquareWave(0.2, 0.0), cfg)
+    np.testing.assert_allclose(out["perceived"][0], [[3.0, 3.0], [2.8, 3.2], [3.2, 2.8]], atol=1e-6)
+
+
+def test_hold_semantics():
+    """The input changes only at samples: the trajectory is the exact hold of each sample's input."""
+    cfg = SimConfig(horizon=6, record_trajectory=True)
+    ctrl = Scripted(base=(0.5, -0.4), ramp=(0.1, 0.2))
+    out = run(ctrl, EMPTY, [[-3.0, 1.0, 0.4]], cfg=cfg)
+    p, th = np.array([-3.0, 1.0]), 0.4
+    for k in range(6):
+        action = np.array([0.5, -0.4]) + np.array([0.1, 0.2]) * k
+        np.testing.assert_allclose(out["actions"][0, k], np.clip(action, -1, 1), atol=1e-6)
+        p, th = integrate(p, th, action, 0.05)
+        np.testing.assert_allclose(out["trajectory"][0, k + 1], np.asarray(p), atol=2e-5)
+
+
+def test_outcomes_on_constructed_cases():
+    layout = layouts.Layout(centres=[(0.0, 0.0)], radii=0.5, setpoint=(5.0, 0.0), name="one")
+    cases = [[-3.0, 0.0, 0.0],  # straight into the obstacle: collision
+             [-3.0, 2.0, 0.0]]  # passes above it, ends 5.0 past p*'s x: stuck
+    out = run(Scripted(base=(1.0, 0.0)), layout, cases)
+    assert out["outcome"].tolist() == [4, 3]  # collision, stuck
+    assert out["time"][0] == pytest.approx(2.5, abs=1e-4)  # boundary at x = -0.5 reached after 2.5 s
+    # stop in front of it: stuck; hover 0.3 from p*: settled
+    out = run(Scripted(base=(0.0, 0.0)), layout, [[-1.5, 0.0, 0.0], [5.3, 0.0, 0.0]])
+    assert out["outcome"].tolist() == [3, 2]
+    np.testing.assert_allclose(out["final_distance"], [6.5, 0.3], atol=1e-5)
+    # leaving the world
+    out = run(Scripted(base=(1.0, 0.0)), layout, [[9.0, 5.0, 0.0]])
+    assert out["outcome"].tolist() == [5] and out["time"][0] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_events_between_samples():
+    """Grazing an obstacle, or crossing the 0.1-ball, between two samples still counts."""
+    layout = layouts.Layout(centres=[(0.0, 0.0)], radii=0.5, setpoint=(0.0, -5.0), name="graze")
+    # at y = 0.4999 the chord is inside only for |x| < 0.01; samples land at x = -0.025, 0.025
+    start = [[-1.025, 0.4999, 0.0]]
+    for substeps in (1, 10):
+        out = run(Scripted(base=(1.0, 0.0)), layout, start, cfg=SimConfig(substeps=substeps))
+        assert out["outcome"].tolist() == [4], substeps
+    through = layouts.Layout(centres=[(9.0, 9.0)], radii=0.3, setpoint=(0.0, 0.05), name="ball")
+    out = run(Scripted(base=(1.0, 0.0)), through, [[-1.025, 0.0, 0.0]], cfg=SimConfig(substeps=1))
+    assert out["outcome"].tolist() == [1]
+    assert out["time"][0] == pytest.approx((1.025 - np.sqrt(0.1**2 - 0.05**2)), abs=1e-4)
+
+
+def test_batched_and_one_by_one_agree():
+    layout = layouts.load("paper-4")
+    starts = parse_ics("circle:7:6", (0.0, 0.0))
+    ctrl = Scripted(base=(1.0, 0.3), ramp=(0.0, -0.01))
+    attacks = [SquareWave(0.0, 0.0), SquareWave(0.2, 0.1)]
+    ev = evaluate(ctrl, layout, attacks, starts, seed=3)
+    for i, a in enumerate(attacks):
+        for j in range(len(starts)):
+            one = evaluate(ctrl, layout, [a], starts[j:j + 1], seed=3)
+            assert one.raw["outcome"][0] == ev.setting(i)["outcome"][j]
+            np.testing.assert_allclose(one.raw["final_position"][0], ev.setting(i)["final_position"][j], atol=1e-6)
+
+
+def test_initial_conditions():
+    ics = parse_ics("paper", (0.0, 0.0))
+    assert ics.shape == (100, 3)
+    np.testing.assert_allclose(np.hypot(ics[:, 0], ics[:, 1]), 7.0, atol=1e-5)
+    np.testing.assert_allclose(ics[25, :2], [0.0, 7.0], atol=1e-5)
+    np.testing.assert_allclose(ics[25, 2], -np.pi / 2, atol=1e-5)
+    assert parse_ics("grid:-1:1:-1:1:3", (0.0, 0.0)).shape == (9, 3)
