@@ -13,8 +13,15 @@ from .errors import CheckpointError
 
 ROOT = Path(__file__).resolve().parent / "artifacts"
 
-AGENTS = {"normal": ROOT / "normal" / "agent.npz"}
-"""Shipped agents by name (Sec. 3.2 normal agent; Sec. 4.4 pi_0 / pi_1 once trained)."""
+AGENTS = {
+    "normal": ROOT / "normal" / "agent.npz",
+    # The authors' released agents (MIT License, Copyright (c) 2024 Jan de Priester), for
+    # cross-checks only: clearly labelled, never a default.
+    "authors-normal": ROOT / "authors" / "normal.npz",
+    "authors-pi0": ROOT / "authors" / "pi0.npz",
+    "authors-pi1": ROOT / "authors" / "pi1.npz",
+}
+"""Shipped agents by name: this project's (Sec. 3.2 normal agent) and the authors' (`authors-*`)."""
 
 
 def agent_path(name_or_path: str | Path) -> Path:

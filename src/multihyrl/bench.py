@@ -110,3 +110,65 @@ def bench_env(cfg: EnvBenchConfig = EnvBenchConfig()) -> dict:
         "repeats": cfg.repeats,
         **machine_info(),
     }
+
+
+def bench_train(updates: int = 2, seed: int = 0, config: str = "paper") -> dict:
+    """End-to-end PPO throughput with a named config (`multihyrl bench train`): rollout of
+    8 x 2048 steps + 10 epochs of minibatch-64 updates, timed over `updates` updates after a
+    compile-and-warm-up update."""
+    from .learning.ppo import PRESETS, make_train
+
+    cfg = PRESETS[config]
+    init, update, _ = make_train(cfg)
+    update = jax.jit(update)
+    runner = init(jax.random.PRNGKey(seed))
+    start = time.perf_counter()
+    runner, metrics = update(runner)
+    jax.block_until_ready(metrics)
+    first = time.perf_counter() - start
+    times = []
+    for _ in range(updates):
+        start = time.perf_counter()
+        runner, metrics = update(runner)
+        jax.block_until_ready(metrics)
+        times.append(time.perf_counter() - start)
+    seconds = sum(times)
+    return {
+        "benchmark": "train",
+        "config": config,
+        "env_steps_per_s": updates * cfg.rollout_size / seconds,
+        "best_update_env_steps_per_s": cfg.rollout_size / min(times),
+        "updates_timed": updates,
+        "steps_per_update": cfg.rollout_size,
+        "gradient_steps_per_update": cfg.n_epochs * cfg.n_minibatches,
+        "update_seconds": times,
+        "first_update_s": first,
+        "estimated_5M_minutes": 5_000_000 / (updates * cfg.rollout_size / seconds) / 60,
+        "seed": seed,
+        **machine_info(),
+    }
+
+
+def bench_sets(layout: str = "paper-10", batch: int = 1_000_000, repeats: int = 3, sets_path=None) -> dict:
+    """`Sets.contains` queries per second (`multihyrl bench sets`): one (q, l) over a batch of
+    uniformly random world positions, and `members` (all 2 x N sets at once per position)."""
+    from .hybrid.sets import load
+
+    sets = load(sets_path)
+    lay = layouts.load(layout)
+    setpoint = jnp.asarray(lay.setpoint)
+    positions = jax.random.uniform(jax.random.PRNGKey(0), (batch, 2), minval=-10, maxval=10)
+    contains = jax.jit(lambda s, p: jnp.sum(s.contains(lay, setpoint, 0, 1, p)))
+    members = jax.jit(lambda s, p: jnp.sum(s.members(lay, setpoint, p)))
+    t_contains = time_best(contains, sets, positions, repeats=repeats)
+    t_members = time_best(members, sets, positions, repeats=repeats)
+    return {
+        "benchmark": "sets",
+        "layout": layout,
+        "queries_per_s": batch / t_contains,
+        "members_positions_per_s": batch / t_members,
+        "members_queries_per_s": batch * 2 * lay.n_obstacles / t_members,
+        "batch": batch,
+        "repeats": repeats,
+        **machine_info(),
+    }

@@ -205,6 +205,58 @@ def cmd_experiment(args) -> None:
           f"{result['table']}, {result['csv']}")
 
 
+def cmd_bench_train(args) -> None:
+    from .bench import bench_train
+
+    write_json(bench_train(updates=args.updates, seed=args.seed, config=args.config), args.json)
+
+
+# ------------------------------------------------------------------------ sets (Sec. 4.2-4.3)
+def cmd_critical_points(args) -> None:
+    from .artifacts import load_policy
+    from .hybrid.critical import CriticalConfig, find_critical_points, save_critical_points
+    from .plots import plot_critical_points
+
+    policy = load_policy(args.agent)
+    cfg = CriticalConfig() if args.iterations is None else CriticalConfig(n_it=args.iterations)
+    result = find_critical_points(policy, cfg, seed=args.seed, progress=not args.no_progress)
+    result["agent"] = str(args.agent)
+    path = save_critical_points(result, args.out, agent=args.agent)
+    plot = plot_critical_points(result, Path(path).with_suffix(".png"))
+    cp = result["critical_points"]
+    print(f"{len(cp)} critical points, x in [{cp[:, 0].min():.2f}, {cp[:, 0].max():.2f}], "
+          f"y in [{cp[:, 1].min():.2f}, {cp[:, 1].max():.2f}] ({result['seconds']:.1f} s); wrote {path}, {plot}")
+
+
+def cmd_partition(args) -> None:
+    from .hybrid import partition
+    from .hybrid.critical import load_critical_points
+    from .hybrid.sets import from_arrays
+
+    critical = load_critical_points(args.critical)
+    built = partition.build(critical["critical_points"])
+    sets = from_arrays(built["labels"], critical["critical_points"])
+    path = sets.save(args.out, svm=built["svm"], stats=built["stats"], critical_points_file=str(args.critical),
+                     source_agent=critical.get("agent"), source_agent_sha256=critical.get("agent_sha256"))
+    print(json.dumps(built["stats"], indent=1))
+    print(f"wrote {path}")
+
+
+def cmd_sets_show(args) -> None:
+    from .hybrid.sets import load
+    from .plots import plot_sets
+
+    layout = _load_layout(args.layout)
+    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else tuple(float(v) for v in layout.setpoint)
+    print(f"wrote {plot_sets(load(args.sets), layout, setpoint, args.out)}")
+
+
+def cmd_bench_sets(args) -> None:
+    from .bench import bench_sets
+
+    write_json(bench_sets(layout=args.layout, batch=args.batch), args.json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -276,6 +328,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_experiment)
 
+    p = sub.add_parser("critical-points", help="Algorithm 1: critical points of an agent (canonical setting)")
+    p.add_argument("--agent", default="normal")
+    p.add_argument("--out", default="out/critical_points.npz", metavar="FILE")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--iterations", type=int, help="n_it (default 20, DESIGN.md §4)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_critical_points)
+    p = sub.add_parser("partition", help="build the extended overlapping sets from critical points (Sec. 4.3)")
+    p.add_argument("--critical", default=None, metavar="FILE", help="default: the shipped critical points")
+    p.add_argument("--out", default="out/sets.npz", metavar="FILE")
+    p.set_defaults(func=cmd_partition)
+    sets_p = sub.add_parser("sets", help="inspect the extended overlapping sets")
+    ssub = sets_p.add_subparsers(dest="sets_command", required=True, metavar="ACTION")
+    p = ssub.add_parser("show", help="draw M_0,l (blue), M_1,l (green), overlap (red), Voronoi boundaries")
+    p.add_argument("--layout", required=True, metavar="NAME|FILE")
+    p.add_argument("--setpoint", metavar="X,Y")
+    p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
+    p.add_argument("--out", required=True, metavar="PNG")
+    p.set_defaults(func=cmd_sets_show)
+
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")
     p = bsub.add_parser("env", help="batched reset+step with images, env-steps/s")
@@ -286,6 +358,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_bench_env)
+    p = bsub.add_parser("train", help="end-to-end PPO loop with the paper config, env-steps/s")
+    p.add_argument("--updates", type=int, default=2, help="PPO updates timed after a warm-up update")
+    p.add_argument("--config", default="paper", choices=["paper"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=cmd_bench_train)
+    p = bsub.add_parser("sets", help="set-membership queries per second (Sets.contains) on a layout")
+    p.add_argument("--layout", default="paper-10")
+    p.add_argument("--batch", type=int, default=1_000_000)
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=cmd_bench_sets)
     return parser
 
 

@@ -88,3 +88,67 @@ def plot_layout(layout: Layout, setpoint, pose, out: str | Path, config: EnvConf
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = None) -> Path:
+    """Critical-point panel: every iteration's marked points coloured by iteration, the final
+    points in black, the obstacle and p* (the canonical setting)."""
+    from . import layouts as L
+
+    plt = _pyplot()
+    layout = layout or L.load("canonical")
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    draw_obstacles(ax, layout, layout.setpoint)
+    history = result["history"]
+    cmap = plt.get_cmap("viridis")
+    for h in history:
+        found = np.asarray(h["found"]).reshape(-1, 2)
+        if len(found):
+            ax.scatter(found[:, 0], found[:, 1], s=4, color=cmap(h["iteration"] / max(len(history) - 1, 1)),
+                       alpha=0.6, zorder=3)
+    cp = np.asarray(result["critical_points"])
+    ax.scatter(cp[:, 0], cp[:, 1], s=14, color="k", marker="D", label=f"critical points ({len(cp)})", zorder=4)
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, len(history) - 1))
+    fig.colorbar(sm, ax=ax, label="iteration")
+    ax.set(xlim=(-6, 1), ylim=(-2, 2), aspect="equal", xlabel="x", ylabel="y",
+           title="Algorithm 1: divergent pairs' points by iteration")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float = 0.04, extent: float = 9.0) -> Path:
+    """Figs. 4, 5, 7: at each world point, for the obstacle whose Voronoi cell it is nearest to,
+    M^ext_{0,l} only blue, M^ext_{1,l} only green, their overlap red; Voronoi boundaries black."""
+    import jax.numpy as jnp
+
+    plt = _pyplot()
+    axis = np.arange(-extent, extent + 1e-9, resolution)
+    gx, gy = np.meshgrid(axis, axis)
+    pts = np.column_stack([gx.ravel(), gy.ravel()]).astype(np.float32)
+    members = np.asarray(sets.members(layout, jnp.asarray(setpoint, jnp.float32), pts))  # (P, 2, N)
+    nearest = np.argmin(np.linalg.norm(pts[:, None] - np.asarray(layout.centres)[None], axis=-1), axis=1)
+    in0 = members[np.arange(len(pts)), 0, nearest]
+    in1 = members[np.arange(len(pts)), 1, nearest]
+    rgb = np.ones((len(pts), 3))
+    rgb[in0 & ~in1] = (0.55, 0.7, 1.0)
+    rgb[in1 & ~in0] = (0.55, 0.9, 0.55)
+    rgb[in0 & in1] = (1.0, 0.5, 0.5)
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    ax.imshow(rgb.reshape(gx.shape + (3,)), origin="lower", extent=(-extent, extent, -extent, extent))
+    if layout.n_obstacles > 1:
+        ax.contour(gx, gy, nearest.reshape(gx.shape), levels=np.arange(layout.n_obstacles) + 0.5, colors="k",
+                   linewidths=0.8)
+    draw_obstacles(ax, layout, setpoint, numbers=True)
+    ax.set(xlim=(-extent, extent), ylim=(-extent, extent), aspect="equal",
+           title=f"{layout.name}: M_0,l (blue), M_1,l (green), overlap (red)")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

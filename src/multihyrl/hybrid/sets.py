@@ -1,0 +1,169 @@
+"""The extended overlapping sets M^ext_{q,l} for any layout and set point (Sec. 4.3, App. B.2-B.3).
+
+`Sets` holds the canonical label grid (0 = M0 only, 1 = M1 only, 2 = overlap; cached from
+the SVM at 0.01 resolution, see `partition.py`), the critical points, and the distance to
+the boundary of M^ext_q in the canonical frame (a Euclidean distance transform of the grid,
+computed at load). Membership in any layout composes the transform h^trans of App. B.2
+(target obstacle -> canonical obstacle, p* -> p*) with the relaxed Voronoi cells. All
+queries are batched, jittable lookups; `Sets` is a pytree.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import CheckpointError
+from .partition import PartitionConfig
+from .voronoi import VoronoiConfig, relaxed_cells
+
+SETS_FORMAT = "multihyrl-sets/1"
+
+
+def transform(obstacle, setpoint, positions, canonical_obstacle=(-2.0, 0.0), canonical_setpoint=(0.0, 0.0)):
+    """h^trans (eqs. 27-30): polar coordinates about p*, radius scaled by
+    |p_ob,can - p*_can| / |p_ob - p*|, angle rotated by the canonical minus the target
+    obstacle's angle (both seen from p*). Eq. 29-30's minus under the root is read as the
+    Euclidean distance (DESIGN.md §5). Batched over positions (..., 2) and obstacles (..., 2)."""
+    positions = jnp.asarray(positions, jnp.float32)
+    setpoint = jnp.asarray(setpoint, jnp.float32)
+    obstacle = jnp.asarray(obstacle, jnp.float32)
+    can_ob = jnp.asarray(canonical_obstacle, jnp.float32)
+    can_sp = jnp.asarray(canonical_setpoint, jnp.float32)
+    rel = positions - setpoint
+    ob = obstacle - setpoint
+    ob_can = can_ob - can_sp
+    scale = jnp.linalg.norm(ob_can) / jnp.linalg.norm(ob, axis=-1)
+    r = jnp.linalg.norm(rel, axis=-1) * scale
+    phi = jnp.arctan2(rel[..., 1], rel[..., 0]) - jnp.arctan2(ob[..., 1], ob[..., 0]) + jnp.arctan2(ob_can[1], ob_can[0])
+    return can_sp + jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi)], axis=-1)
+
+
+@dataclass(frozen=True)
+class Sets:
+    """M^ext_{q,l}: see the module docstring. Load with `multihyrl.sets.load()`."""
+
+    labels: jax.Array  # (n, n) int8 cache grid, rows = y, columns = x
+    distance: jax.Array  # (2, m, m) distance to the boundary of M^ext_q inside it (0 outside)
+    critical_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
+    partition: PartitionConfig = field(default_factory=PartitionConfig)
+    voronoi: VoronoiConfig = field(default_factory=VoronoiConfig)
+    distance_extent: float = 6.0
+
+    # ------------------------------------------------------------------ canonical frame
+    def _lookup(self, grid, extent: float, points):
+        n = grid.shape[-1]
+        res = 2 * extent / (n - 1)
+        ij = jnp.clip(jnp.round((jnp.asarray(points, jnp.float32) + extent) / res).astype(jnp.int32), 0, n - 1)
+        return grid[..., ij[..., 1], ij[..., 0]]
+
+    def label(self, points):
+        """Canonical-frame label of each point (nearest cache cell; clamped beyond the grid)."""
+        return self._lookup(self.labels, self.partition.cache_extent, points)
+
+    def in_canonical(self, q, points):
+        """p in M^ext_q of the canonical setting: label in {q, 2}."""
+        lab = self.label(points)
+        return (lab == q) | (lab == 2)
+
+    def distance_to_boundary(self, q, positions):
+        """Distance from each canonical-frame position inside M^ext_q to the set's boundary
+        (0 outside; clamped to the grid beyond |x|, |y| > distance_extent)."""
+        grid = jnp.take(self.distance, jnp.asarray(q, jnp.int32), axis=0)
+        return self._lookup(grid, self.distance_extent, positions)
+
+    # ------------------------------------------------------------------ any layout
+    def cells(self, layout, positions, t=0.0):
+        """Relaxed Voronoi cells (App. B.3) of every obstacle: bool (..., N)."""
+        return relaxed_cells(layout.centres_at(t), layout.radii, positions, self.voronoi)
+
+    def members(self, layout, setpoint, positions, t=0.0):
+        """Membership in every M^ext_{q,l}: bool (..., 2, N) (q = 0, 1; l = obstacle index)."""
+        centres = layout.centres_at(t)
+        positions = jnp.asarray(positions, jnp.float32)
+        canon = transform(centres, setpoint, positions[..., None, :], self.partition.obstacle,
+                          self.partition.setpoint)  # (..., N, 2)
+        lab = self.label(canon)  # (..., N)
+        cell = self.cells(layout, positions, t)
+        in0 = ((lab == 0) | (lab == 2)) & cell
+        in1 = ((lab == 1) | (lab == 2)) & cell
+        return jnp.stack([in0, in1], axis=-2)
+
+    def contains(self, layout, setpoint, q, l, positions, t=0.0):
+        """p in M^ext_{q,l} (obstacle index l is 0-based here; the paper counts from 1)."""
+        positions = jnp.asarray(positions, jnp.float32)
+        centre = jnp.take(layout.centres_at(t), jnp.asarray(l), axis=-2)
+        canon = transform(centre, setpoint, positions, self.partition.obstacle, self.partition.setpoint)
+        lab = self.label(canon)
+        in_q = (lab == q) | (lab == 2)
+        return in_q & jnp.take(self.cells(layout, positions, t), jnp.asarray(l), axis=-1)
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | Path, **meta) -> Path:
+        from ..learning.checkpoint import git_commit, params_hash
+
+        path = Path(path).with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {"labels": np.asarray(self.labels, np.int8),
+                  "critical_points": np.asarray(self.critical_points, np.float32)}
+        arrays.update({k: np.asarray(v) for k, v in meta.pop("svm", {}).items()})
+        np.savez_compressed(path, **arrays)
+        info = {"format": SETS_FORMAT, "sha256": params_hash(arrays),
+                "partition": json.loads(json.dumps(self.partition.__dict__)),
+                "voronoi": self.voronoi.__dict__, "git_commit": git_commit(), **meta}
+        path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+        return path
+
+
+jax.tree_util.register_dataclass(Sets, data_fields=["labels", "distance"],
+                                 meta_fields=["critical_points", "partition", "voronoi", "distance_extent"])
+
+
+def boundary_distances(labels: np.ndarray, cfg: PartitionConfig, extent: float) -> np.ndarray:
+    """For q = 0, 1: the Euclidean distance transform of M^ext_q = {label in {q, 2}} on the
+    cache grid restricted to [-extent, extent]^2 (the distance to the nearest cell outside)."""
+    from scipy.ndimage import distance_transform_edt
+
+    n = labels.shape[0]
+    res = 2 * cfg.cache_extent / (n - 1)
+    k = int(round((cfg.cache_extent - extent) / res))
+    window = labels[k:n - k, k:n - k]
+    out = [distance_transform_edt((window == q) | (window == 2)) * res for q in (0, 1)]
+    return np.stack(out).astype(np.float32)
+
+
+def from_arrays(labels: np.ndarray, critical_points, partition: PartitionConfig = PartitionConfig(),
+                voronoi: VoronoiConfig = VoronoiConfig(), distance_extent: float = 6.0) -> Sets:
+    dist = boundary_distances(labels, partition, distance_extent)
+    return Sets(labels=jnp.asarray(labels, jnp.int8), distance=jnp.asarray(dist),
+                critical_points=np.asarray(critical_points, np.float32), partition=partition, voronoi=voronoi,
+                distance_extent=distance_extent)
+
+
+def load(path: str | Path | None = None) -> Sets:
+    """The shipped sets (default) or a file written by `multihyrl partition`."""
+    from ..artifacts import ROOT
+    from ..learning.checkpoint import params_hash
+
+    path = Path(path) if path is not None else ROOT / "sets" / "sets.npz"
+    path = path.with_suffix(".npz")
+    if not path.exists():
+        raise CheckpointError(f"no sets file '{path}' (build one with `multihyrl partition`)")
+    try:
+        info = json.loads(path.with_suffix(".json").read_text())
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"sets sidecar '{path.with_suffix('.json')}' unreadable ({exc})") from None
+    if info.get("format") != SETS_FORMAT:
+        raise CheckpointError(f"'{path}': unknown format {info.get('format')!r}")
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    if params_hash(arrays) != info.get("sha256"):
+        raise CheckpointError(f"'{path}' does not match its sidecar's hash (corrupt or replaced)")
+    partition = PartitionConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in info["partition"].items()})
+    return from_arrays(arrays["labels"], arrays["critical_points"], partition, VoronoiConfig(**info["voronoi"]))
