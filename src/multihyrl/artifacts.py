@@ -20,6 +20,8 @@ AGENTS = {
     "authors-normal": ROOT / "authors" / "normal.npz",
     "authors-pi0": ROOT / "authors" / "pi0.npz",
     "authors-pi1": ROOT / "authors" / "pi1.npz",
+    "pi0": ROOT / "pi0" / "agent.npz",
+    "pi1": ROOT / "pi1" / "agent.npz",
 }
 """Shipped agents by name: this project's (Sec. 3.2 normal agent) and the authors' (`authors-*`)."""
 

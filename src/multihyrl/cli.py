@@ -150,6 +150,25 @@ def cmd_train_normal(args) -> None:
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
 
 
+def cmd_train_hybrid(args) -> None:
+    from .artifacts import agent_path
+    from .hybrid.policies import set_task
+    from .hybrid.sets import load
+    from .learning.checkpoint import load_agent
+    from .learning.train import run_training
+
+    cfg = _ppo_config(args)
+    init_params, init_info = load_agent(agent_path(args.init))
+    task = set_task(load(args.sets), args.mode, cfg.env)
+    command = "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
+    path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                        task=task, init_from=init_params, name=f"pi{args.mode}", command=command,
+                        progress=not args.no_progress,
+                        extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
+                                    "sets": str(args.sets or "shipped"), "mode": args.mode})
+    print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
+
+
 def cmd_check_normal(args) -> None:
     from .artifacts import load_policy
     from .learning.check import canonical_check
@@ -298,6 +317,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
     p.set_defaults(func=cmd_train_normal)
+
+    p = tsub.add_parser("hybrid", help="pi_0 / pi_1 of Sec. 4.4, restricted to M^ext_q, from the normal agent")
+    p.add_argument("--mode", type=int, choices=[0, 1], required=True, help="q: 0 = M^ext_0 (clockwise), 1 = M^ext_1")
+    p.add_argument("--steps", type=int, help="total env steps (default: the config's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--init", default="normal", help="agent to start from (footnote 8)")
+    p.add_argument("--sets", default=None, metavar="FILE", help="default: the shipped sets")
+    p.add_argument("--config", default="paper")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE")
+    p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_train_hybrid)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")
     csub = check.add_subparsers(dest="check_command", required=True, metavar="AGENT")

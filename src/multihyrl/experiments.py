@@ -13,13 +13,20 @@ import time
 from pathlib import Path
 
 from . import layouts
-from .artifacts import agent_path, load_policy
+from .artifacts import ROOT, agent_path, load_policy
 from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate,
                   parse_ics, plot_evaluations)
 
 
 def make_controller(agent: str):
-    """A controller from an agent name (`normal`) or an agent file."""
+    """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
+    pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors')."""
+    if agent in ("hybrid", "authors-hybrid"):
+        from .hybrid.sets import load
+        from .hybrid.supervisor import HybridController
+
+        prefix, sets = ("authors-", load(ROOT / "authors" / "sets.npz")) if agent == "authors-hybrid" else ("", load())
+        return HybridController(load_policy(f"{prefix}pi0"), load_policy(f"{prefix}pi1"), sets, name=agent)
     return PolicyController(load_policy(agent), name=str(agent))
 
 
@@ -76,7 +83,7 @@ def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "p
     csv_path, md_path = write_tables(rows, out, stem)
     fig = plot_evaluations(evaluations, out / f"{stem}.png",
                            titles=[f"{ev.agent}, {ev.layout.name}" for ev in evaluations for _ in ev.attacks])
-    doc = {"experiment": stem, "agents": {a: str(agent_path(a)) for a in agents}, "layouts": layout_names,
+    doc = {"experiment": stem, "agents": agents, "layouts": layout_names,
            "noise": [list(e) for e in noise], "ics": ics, "seed": seed, "seconds": seconds,
            "episodes": sum(ev.n_starts * len(ev.attacks) for ev in evaluations), "summary": rows,
            "results": [ev.to_json() for ev in evaluations]}

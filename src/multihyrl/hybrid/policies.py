@@ -1,0 +1,67 @@
+"""Training pi_0 and pi_1 (Sec. 4.4; DESIGN.md §6): the canonical task restricted to M^ext_q.
+
+Z \\ M^ext_q joins the collision set: in the barrier of eq. 5 the clearance d becomes
+min(distance to the obstacle boundary, distance to the boundary of M^ext_q) inside the set
+and 0 outside it. Episodes start inside M^ext_q within 2 w_bev of the obstacle (and satisfy
+DESIGN.md §3's other start conditions); heading towards p* plus U(-pi/2, pi/2). Training
+starts from the normal agent's parameters (footnote 8).
+
+The set's distance grid is baked into the compiled step as a constant (one 1201 x 1201
+float32 array, 5.8 MB).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .. import env as E
+from .. import layouts
+from ..config import PAPER, EnvConfig
+from ..learning.ppo import Task
+from .sets import Sets
+
+
+def set_clearance(sets: Sets, q: int, position, layout, t=0.0):
+    """d for the barrier of the set-restricted reward: min(obstacle clearance, distance to the
+    boundary of M^ext_q) inside M^ext_q, 0 outside (Sec. 4.4)."""
+    to_set = sets.distance_to_boundary(q, position)
+    return jnp.where(to_set > 0, jnp.minimum(E.boundary_distance(layout, position, t), to_set), 0.0)
+
+
+def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical") -> Task:
+    """The PPO task of pi_q in the canonical setting."""
+    params = E.EnvParams.of(layouts.load(layout))
+    reach = 2 * env.w_bev
+
+    def initial_state(key):
+        k_pos, k_head = jax.random.split(key)
+        centre = params.layout.centres_at(0.0)[0]
+
+        def draw(k):
+            u = jax.random.uniform(k, (env.start_candidates * 4, 2))
+            radius = reach * jnp.sqrt(u[:, 0])
+            angle = 2 * jnp.pi * u[:, 1]
+            cand = centre + radius[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+            ok = E.valid_start(cand, params, env) & (sets.distance_to_boundary(q, cand) > 0)
+            return cand[jnp.argmax(ok)], jnp.any(ok)
+
+        def round_(carry):
+            k, _, _ = carry
+            k, sub = jax.random.split(k)
+            return (k, *draw(sub))
+
+        _, position, _ = jax.lax.while_loop(lambda c: ~c[2], round_, round_((k_pos, jnp.zeros(2), False)))
+        towards = jnp.arctan2(*(params.setpoint - position)[::-1])
+        heading = towards + jax.random.uniform(k_head, (), minval=-env.start_heading_spread,
+                                               maxval=env.start_heading_spread)
+        return E.EnvState(position=position, heading=E.wrap_angle(heading), step=jnp.int32(0))
+
+    def transition(state, action):
+        nxt, _, terminated, truncated, info = E.transition(state, action, params, env)
+        errors = E.error_vector(params.setpoint, nxt.position, nxt.heading)
+        clearance = set_clearance(sets, q, nxt.position, params.layout, nxt.step * env.dt)
+        return nxt, E.reward_terms(errors, clearance, env), terminated, truncated, {
+            **info, "collision": info["collision"] | (clearance <= 0)}
+
+    return Task(params=params, env=env, initial_state=initial_state, transition=transition)

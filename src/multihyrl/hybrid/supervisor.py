@@ -1,0 +1,85 @@
+"""The hybrid supervisor of Sec. 4.5 (eqs. 7-14) as a sample-and-hold controller (App. B.4, eqs. 36-40).
+
+Logic state (q, lambda): q in {0, 1} picks the policy pi_q, lambda the focused obstacle.
+At every sample the jump map G is applied to the *perceived* position p':
+
+- focus (eqs. 12-13): if p' is in D^fcs_lambda = M^ext_{0,lambda} ∪ M^ext_{1,lambda}, lambda
+  stays; otherwise Gamma picks lambda uniformly among the obstacles l with p' in D^fcs_l;
+- hysteresis (eqs. 10-11): if p' is in M^ext_{q,lambda'}, q stays; otherwise q jumps to the
+  other value h, p' being in D^hyst = M^ext_{h,lambda'} \\ M^ext_{q,lambda'}.
+
+One application of G lands in the flow set C (eq. 9) whenever the sets cover the world
+(then some D^fcs_l holds p', and M^ext_{0,l} ∪ M^ext_{1,l} = D^fcs_l), so there is at
+most one jump of each variable per sample: no Zeno behaviour. The initial (q, lambda) are
+uniformly random and passed once through G. The input is then pi_q(z + m), held for dt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from ..learning.policy import Policy
+from .sets import Sets
+
+
+def jump_map(members, q, lam, key):
+    """G of eq. 11 for one episode. members (2, N) bool: p' in M^ext_{q,l}.
+
+    Returns (q+, lambda+). If p' lies in no focus set (the sets do not cover it) the logic
+    keeps its values.
+    """
+    focus = members[0] | members[1]  # D^fcs_l, (N,)
+    keep_focus = focus[lam]
+    n = focus.shape[0]
+    # Gamma: uniform among the admissible obstacles (random priorities, the largest admissible wins)
+    priority = jnp.where(focus, jax.random.uniform(key, (n,)), -1.0)
+    gamma = jnp.where(jnp.any(focus), jnp.argmax(priority), lam)
+    lam_new = jnp.where(keep_focus, lam, gamma).astype(jnp.int32)
+    in_q = members[q, lam_new]
+    in_other = members[1 - q, lam_new]
+    q_new = jnp.where(in_q | ~in_other, q, 1 - q).astype(jnp.int32)
+    return q_new, lam_new
+
+
+@dataclass(frozen=True)
+class HybridController:
+    """MultiHyRL: pi_0 / pi_1 supervised by (q, lambda) with hysteresis (a sim controller)."""
+
+    pi0: Policy
+    pi1: Policy
+    sets: Sets
+    name: str = "hybrid"
+
+    def _jump(self, logic, position, t, layout, setpoint):
+        members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
+        keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic["key"])
+        q, lam = jax.vmap(jump_map)(members, logic["q"], logic["lambda"], keys[:, 0])
+        return {"q": q, "lambda": lam, "key": keys[:, 1],
+                "q_switches": logic["q_switches"] + (q != logic["q"]),
+                "lambda_switches": logic["lambda_switches"] + (lam != logic["lambda"])}
+
+    def init(self, keys, position, heading, layout, setpoint):
+        """Uniformly random (q, lambda), passed once through G (not counted as switches)."""
+        n = position.shape[0]
+        k_q, k_l, k_next = jax.vmap(lambda k: jax.random.split(k, 3))(keys).transpose(1, 0, 2)
+        logic = {"q": jax.vmap(lambda k: jax.random.randint(k, (), 0, 2))(k_q).astype(jnp.int32),
+                 "lambda": jax.vmap(lambda k: jax.random.randint(k, (), 0, layout.n_obstacles))(k_l).astype(jnp.int32),
+                 "key": k_next, "q_switches": jnp.zeros(n, jnp.int32), "lambda_switches": jnp.zeros(n, jnp.int32)}
+        logic = self._jump(logic, position, 0.0, layout, setpoint)
+        return logic | {"q_switches": jnp.zeros(n, jnp.int32), "lambda_switches": jnp.zeros(n, jnp.int32)}
+
+    def act(self, logic, obs, position, heading, t, layout, setpoint):
+        logic = self._jump(logic, position, t, layout, setpoint)
+        a0 = self.pi0.act_batch_last(obs.image_t, obs.vector)
+        a1 = self.pi1.act_batch_last(obs.image_t, obs.vector)
+        return jnp.where(logic["q"][:, None] == 0, a0, a1), logic
+
+    def summary(self, logic) -> dict:
+        return {"q_switches": logic["q_switches"], "lambda_switches": logic["lambda_switches"],
+                "final_q": logic["q"], "final_lambda": logic["lambda"]}
+
+
+jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets"], meta_fields=["name"])
