@@ -5,9 +5,9 @@ within sqrt(2) w_bev / 2 of the boundary of its nearest obstacle; otherwise it d
 of 50 points on the circle of radius 0.75 x (distance to the nearest centre) around p has l
 as its nearest centre. Cells overlap, which keeps the supervisor free of Zeno behaviour.
 
-Vectorised exactly: the nearest centre of a circle point x_k = p + rho u_k minimises
-|c_m|^2 - 2 x_k . c_m = (|c_m|^2 - 2 p . c_m) - 2 rho (u_k . c_m), so one fused
-multiply-add per (circle point, centre) decides all N cells at once.
+Vectorised exactly, and unrolled over the (static) obstacle count so that everything is one
+elementwise kernel over the batch and the circle points: the nearest centre of a circle point
+x_k = p + rho u_k minimises |c_m|^2 - 2 x_k . c_m (two fused multiply-adds per pair).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import jax.numpy as jnp
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -25,24 +26,35 @@ class VoronoiConfig:
     clearance: float = math.sqrt(2) * 2.0 / 2  # sqrt(2) w_bev / 2
 
 
+def _nearest(scores):
+    """Running argmin over a list of equally shaped arrays (first index wins ties, like argmin)."""
+    best, idx = scores[0], jnp.zeros(scores[0].shape, jnp.int32)
+    for m in range(1, len(scores)):
+        better = scores[m] < best
+        best, idx = jnp.where(better, scores[m], best), jnp.where(better, m, idx)
+    return best, idx
+
+
 def relaxed_cells(centres, radii, positions, cfg: VoronoiConfig = VoronoiConfig()):
     """Membership of every position in every relaxed cell: bool (..., N)."""
     centres = jnp.asarray(centres, jnp.float32)
-    radii = jnp.asarray(radii, jnp.float32)
+    radii = jnp.broadcast_to(jnp.asarray(radii, jnp.float32), centres.shape[:-1])
     positions = jnp.asarray(positions, jnp.float32)
     n = centres.shape[-2]
-    dist = jnp.linalg.norm(positions[..., None, :] - centres, axis=-1)  # (..., N)
-    nearest = jnp.argmin(dist, axis=-1)
-    d_min = jnp.min(dist, axis=-1)
-    r_nearest = jnp.take_along_axis(jnp.broadcast_to(radii, dist.shape), nearest[..., None], -1)[..., 0]
+    px, py = positions[..., 0], positions[..., 1]
+    cx, cy = centres[..., 0], centres[..., 1]
+    d2, nearest = _nearest([(px - cx[..., m]) ** 2 + (py - cy[..., m]) ** 2 for m in range(n)])
+    d_min = jnp.sqrt(d2)
+    r_nearest = jnp.take_along_axis(jnp.broadcast_to(radii, positions.shape[:-1] + (n,)), nearest[..., None],
+                                    -1)[..., 0]
     near_boundary = d_min - r_nearest < cfg.clearance
-    angles = 2 * jnp.pi * jnp.arange(cfg.circle_points) / cfg.circle_points
-    unit = jnp.stack([jnp.cos(angles), jnp.sin(angles)], axis=-1)  # (K, 2)
-    uc = jnp.einsum("kd,...nd->...kn", unit, centres)  # (K, N) (or batched centres)
-    base = jnp.sum(centres**2, axis=-1) - 2 * jnp.einsum("...d,...nd->...n", positions, centres)  # (..., N)
-    rho = cfg.margin_factor * d_min
-    score = base[..., None, :] - 2 * rho[..., None, None] * uc  # (..., K, N)
-    circle_nearest = jnp.argmin(score, axis=-1)  # (..., K)
-    hit = jnp.any(circle_nearest[..., :, None] == jnp.arange(n), axis=-2)  # (..., N)
+    angles = 2 * math.pi * np.arange(cfg.circle_points) / cfg.circle_points
+    rho = (cfg.margin_factor * d_min)[..., None]
+    xk = px[..., None] + rho * jnp.asarray(np.cos(angles), jnp.float32)  # (..., K)
+    yk = py[..., None] + rho * jnp.asarray(np.sin(angles), jnp.float32)
+    sq = cx**2 + cy**2
+    _, circle_nearest = _nearest([sq[..., m, None] - 2 * (xk * cx[..., m, None] + yk * cy[..., m, None])
+                                  for m in range(n)])
+    hit = jnp.stack([jnp.any(circle_nearest == m, axis=-1) for m in range(n)], axis=-1)
     own = nearest[..., None] == jnp.arange(n)
     return own | (hit & ~near_boundary[..., None])

@@ -1,0 +1,92 @@
+"""The jump map of Sec. 4.5 (eqs. 10-13) on constructed sets, and the supervisor on real ones."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from multihyrl import layouts
+from multihyrl.artifacts import ROOT
+from multihyrl.hybrid.sets import load
+from multihyrl.hybrid.supervisor import jump_map
+
+KEY = jax.random.PRNGKey(0)
+
+
+def members(*rows):
+    """rows: for q = 0 and q = 1, the obstacles (0-based) whose M^ext_{q,l} contain p."""
+    m = np.zeros((2, 4), bool)
+    for q, ls in enumerate(rows):
+        m[q, list(ls)] = True
+    return jnp.asarray(m)
+
+
+def test_flow_when_in_own_set():
+    # p1 of Sec. 4.5: in M_{0,1} (index 0 here), q = 0, lambda = 1: no jump
+    q, lam = jump_map(members([0], []), jnp.int32(0), jnp.int32(0), KEY)
+    assert (int(q), int(lam)) == (0, 0)
+
+
+def test_hysteresis_jump_of_q():
+    # p1 with q = 1: x in D^hyst_{0,1,lambda} = M_{0,l} \ M_{1,l}: q jumps to 0
+    q, lam = jump_map(members([0], []), jnp.int32(1), jnp.int32(0), KEY)
+    assert (int(q), int(lam)) == (0, 0)
+    # in the overlap both q are kept (hysteresis)
+    for q0 in (0, 1):
+        q, _ = jump_map(members([0], [0]), jnp.int32(q0), jnp.int32(0), KEY)
+        assert int(q) == q0
+
+
+def test_focus_jump_of_lambda():
+    # p1 with lambda = 3: not in D^fcs_3, so lambda jumps to the only admissible obstacle
+    q, lam = jump_map(members([0], []), jnp.int32(0), jnp.int32(2), KEY)
+    assert (int(q), int(lam)) == (0, 0)
+    # p2 of Sec. 4.5: in every set of obstacles 2, 3, 4 (indices 1-3); lambda = 1 must move, uniformly
+    picks = [int(jump_map(members([1, 2, 3], [1, 2, 3]), jnp.int32(0), jnp.int32(0), k)[1])
+             for k in jax.random.split(KEY, 300)]
+    counts = np.bincount(picks, minlength=4)
+    assert counts[0] == 0 and all(80 < c < 120 for c in counts[1:])
+    # lambda stays while p is in its focus set, even if other cells contain p too
+    _, lam = jump_map(members([1, 2], [2]), jnp.int32(0), jnp.int32(2), KEY)
+    assert int(lam) == 2
+
+
+def test_one_jump_lands_in_the_flow_set():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        m = rng.uniform(size=(2, 4)) < 0.4
+        if not m.any():
+            continue
+        q0, l0 = jnp.int32(rng.integers(2)), jnp.int32(rng.integers(4))
+        q, lam = jump_map(jnp.asarray(m), q0, l0, KEY)
+        assert m[int(q), int(lam)]  # in C after one application of G: no further jump (no Zeno)
+        q2, lam2 = jump_map(jnp.asarray(m), q, lam, KEY)
+        assert (int(q2), int(lam2)) == (int(q), int(lam))
+
+
+def test_q_is_robust_to_noise_smaller_than_the_overlap():
+    """Authors' sets, canonical setting: at points on the centre line in front of the obstacle,
+    perceived positions jumping by +-0.14 in y (square wave eps_p = 0.1) never flip q."""
+    sets = load(ROOT / "authors" / "sets.npz")
+    layout = layouts.load("canonical")
+    for x in (-4.5, -4.0, -3.5):
+        for q0 in (0, 1):
+            q, lam = jnp.int32(q0), jnp.int32(0)
+            for k in range(40):
+                m = 0.1 if k % 2 else -0.1
+                p = jnp.array([x + m, -m], jnp.float32)
+                q, lam = jump_map(sets.members(layout, jnp.zeros(2), p), q, lam, KEY)
+                assert int(q) == q0, (x, q0, k)
+
+
+def test_lambda_changes_only_on_leaving_the_focused_cell():
+    sets = load(ROOT / "authors" / "sets.npz")
+    layout = layouts.load("paper-8")
+    # a straight path from near obstacle 7 (-4.5, 0) towards p*, then on past obstacle 5 (4.5, 0)
+    path = np.stack([np.linspace(-7, 7, 400), np.full(400, 0.6)], 1).astype(np.float32)
+    q, lam = jnp.int32(0), jnp.int32(6)
+    for p in path:
+        m = sets.members(layout, jnp.zeros(2), jnp.asarray(p))
+        q_new, lam_new = jump_map(m, q, lam, KEY)
+        if int(lam_new) != int(lam):
+            assert not bool(m[0, lam] | m[1, lam])  # left D^fcs_lambda
+        q, lam = q_new, lam_new
