@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Rebuild every shipped artefact from scratch, in order, exactly as they were made
+# (docs/ARTIFACTS.md). About 1.5 hours on a 2-core CPU; run it in the background:
+#   nohup scripts/reproduce_artifacts.sh runs/repro > runs/repro.log 2>&1 &
+# Each training step is resumable: re-running the script continues where it stopped.
+set -euo pipefail
+OUT=${1:-runs/repro}
+HYBRID_STEPS=${HYBRID_STEPS:-1000000}
+mkdir -p "$OUT"
+resume() { [ -f "$1/checkpoint/run.json" ] && echo --resume || true; }
+
+# 1. the normal agent (Sec. 3.2): PPO, paper config, 5M steps, seed 0
+[ -f "$OUT/normal/agent.npz" ] || multihyrl train normal --seed 0 --out "$OUT/normal" --no-progress $(resume "$OUT/normal")
+multihyrl check normal --agent "$OUT/normal/agent.npz" --episodes 300 --json "$OUT/normal/check.json"
+# 2. its critical points (Algorithm 1, seed 0) and the extended sets (Sec. 4.3)
+multihyrl critical-points --agent "$OUT/normal/agent.npz" --seed 0 --out "$OUT/sets/critical_points.npz" --no-progress
+multihyrl partition --critical "$OUT/sets/critical_points.npz" --out "$OUT/sets/sets.npz"
+# 3. pi_0 and pi_1 (Sec. 4.4), from the normal agent
+for q in 0 1; do
+  [ -f "$OUT/pi$q/agent.npz" ] || multihyrl train hybrid --mode $q --steps "$HYBRID_STEPS" --seed 0 \
+      --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi$q" --no-progress $(resume "$OUT/pi$q")
+done
+echo "done: copy $OUT/{normal,pi0,pi1}/agent.* and curve.* and $OUT/sets/* into src/multihyrl/artifacts/ to ship them"

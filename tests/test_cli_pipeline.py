@@ -1,0 +1,65 @@
+"""End-to-end smoke runs of the CLI pipeline on small settings (shipped or authors' artefacts)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from multihyrl.artifacts import AGENTS
+from multihyrl.cli import main
+from multihyrl.hybrid import partition as P
+from multihyrl.hybrid.sets import from_arrays
+
+
+def test_evaluate_cli(tmp_path, capsys):
+    out = tmp_path / "e.json"
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "authors-normal", "--noise", "0,0", "--noise",
+                 "0.2,0", "--ics", "circle:7:8", "--json", str(out), "--plot", str(tmp_path / "e.png")]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["layout"] == "paper-4" and [s["noise"] for s in doc["settings"]] == [[0.0, 0.0], [0.2, 0.0]]
+    s = doc["settings"][0]
+    assert sum(s["counts"].values()) == 8 and len(s["episodes"]) == 8
+    assert set(s["episodes"][0]) >= {"outcome", "start", "final_position", "final_distance", "time", "path_length",
+                                     "min_clearance", "u_r_sign_changes"}
+    assert (tmp_path / "e.png").stat().st_size > 1000
+
+
+def test_evaluate_rejects_bad_input(tmp_path):
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "nope"]) == 2
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "authors-normal", "--noise", "0.1"]) == 2
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "authors-normal", "--ics", str(tmp_path / "x.csv")]) == 2
+
+
+def test_hybrid_controller_runs(tmp_path):
+    out = tmp_path / "h.json"
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "authors-hybrid", "--noise", "0.2,0",
+                 "--ics", "circle:7:8", "--json", str(out)]) == 0
+    s = json.loads(out.read_text())["settings"][0]
+    assert "q_switches" in s["episodes"][0] and "mean_lambda_switches" in s
+
+
+def test_critical_points_cli(tmp_path):
+    out = tmp_path / "cp.npz"
+    assert main(["critical-points", "--agent", "authors-normal", "--iterations", "2", "--out", str(out),
+                 "--no-progress"]) == 0
+    info = json.loads(out.with_suffix(".json").read_text())
+    assert info["agent"] == "authors-normal" and len(info["history"]) == 2
+    with np.load(out) as d:
+        cp = d["critical_points"]
+    assert len(cp) > 0 and np.all(cp[:, 0] < -2.0)  # in front of the obstacle at (-2, 0)
+
+
+def test_partition_build_small():
+    cfg = P.PartitionConfig(grid=60, cache_resolution=0.1, cache_extent=8.0)
+    cp = np.array([[-4.0, 0.0], [-3.5, 0.1], [-4.5, -0.1], [-3.8, 0.2]])
+    built = P.build(cp, cfg)
+    assert built["stats"]["training_accuracy"] > 0.95 and built["stats"]["support_vectors"] > 0
+    sets = from_arrays(built["labels"], cp, cfg, distance_extent=6.0)
+    assert np.all(np.asarray(sets.label(cp)) == 2)
+
+
+@pytest.mark.skipif(not AGENTS["normal"].exists(), reason="normal agent not shipped")
+def test_check_normal_cli(tmp_path):
+    out = tmp_path / "c.json"
+    assert main(["check", "normal", "--episodes", "20", "--json", str(out)]) == 0
+    assert 0.0 <= json.loads(out.read_text())["reached"] <= 1.0
