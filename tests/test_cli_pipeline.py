@@ -63,3 +63,10 @@ def test_check_normal_cli(tmp_path):
     out = tmp_path / "c.json"
     assert main(["check", "normal", "--episodes", "20", "--json", str(out)]) == 0
     assert 0.0 <= json.loads(out.read_text())["reached"] <= 1.0
+
+
+def test_arc_plot(tmp_path):
+    out = tmp_path / "arc.png"
+    assert main(["arc", "--layout", "paper-4", "--agent", "authors-hybrid", "--start=-7,0.3", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert main(["arc", "--layout", "paper-4", "--agent", "authors-normal", "--start=-7,0", "--out", str(out)]) == 2

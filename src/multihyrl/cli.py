@@ -212,6 +212,28 @@ def cmd_evaluate(args) -> None:
             "settings": [{k: v for k, v in s.items() if k != "episodes"} for s in doc["settings"]]}, indent=1))
 
 
+def cmd_arc(args) -> None:
+    import numpy as np
+
+    from .experiments import make_controller
+    from .plots import plot_hybrid_arc
+    from .sim import SimConfig, SquareWave, evaluate
+    from .sim.ics import towards
+
+    layout = _load_layout(args.layout)
+    values = [float(v) for v in args.start.split(",")] if args.start else []
+    if len(values) not in (2, 3):
+        raise MultiHyRLError("--start must be X,Y or X,Y,THETA")
+    if len(values) == 2:
+        values.append(float(towards(layout.setpoint, np.array([values]))[0]))
+    controller = make_controller(args.agent)
+    if not hasattr(controller, "summary"):
+        raise MultiHyRLError(f"--agent {args.agent}: an arc plot needs a hybrid agent (hybrid, authors-hybrid)")
+    ev = evaluate(controller, layout, [SquareWave(*_floats(args.noise, 2, "--noise"))], np.array([values], np.float32),
+                  seed=args.seed, agent=args.agent, cfg=SimConfig(record_trajectory=True))
+    print(f"wrote {plot_hybrid_arc(ev, args.out)}")
+
+
 def cmd_experiment(args) -> None:
     from . import experiments
 
@@ -353,6 +375,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="PATH", help="full per-episode results")
     p.add_argument("--plot", metavar="PNG", help="trajectory panels, one per noise setting")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("arc", help="one hybrid episode: trajectory by active policy, q and lambda against time")
+    p.add_argument("--layout", required=True, metavar="NAME|FILE")
+    p.add_argument("--agent", default="hybrid")
+    p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
+    p.add_argument("--noise", default="0.2,0", metavar="EPS_P,EPS_XI")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, metavar="PNG")
+    p.set_defaults(func=cmd_arc)
 
     p = sub.add_parser("experiment", help="reproduce a paper figure with tables")
     p.add_argument("name", choices=["fig3", "fig6"])

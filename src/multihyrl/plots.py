@@ -152,3 +152,44 @@ def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> Path:
+    """One hybrid episode: the trajectory coloured by the active policy (pi_0 blue, pi_1 green)
+    and q(t, j), lambda(t, j) against time (the value after each sample's jump)."""
+    plt = _pyplot()
+    arr = ev.setting(setting)
+    if "logic_trace" not in arr:
+        raise ValueError("plotting a hybrid arc needs a hybrid controller and record_trajectory=True")
+    traj = arr["trajectory"][episode]
+    q = arr["logic_trace"]["q"][episode]
+    lam = arr["logic_trace"]["lambda"][episode]
+    dt = 0.05
+    k_end = int(np.ceil(float(arr["time"][episode]) / dt))
+    fig = plt.figure(figsize=(11, 4.6))
+    ax = fig.add_subplot(1, 2, 1)
+    draw_obstacles(ax, ev.layout, ev.layout.setpoint, numbers=True)
+    for k in range(min(k_end, len(q))):
+        ax.plot(traj[k:k + 2, 0], traj[k:k + 2, 1], color="tab:blue" if q[k] == 0 else "tab:green", lw=1.6)
+    ax.plot(*traj[0], "x", color="k")
+    ax.plot(*arr["final_position"][episode], "o", mfc="none", color="k")
+    ax.set(xlim=(-8, 8), ylim=(-8, 8), aspect="equal",
+           title=f"{ev.agent} on {ev.layout.name}, {ev.attacks[setting].label}: "
+                 f"{['running', 'reached', 'settled', 'stuck', 'collision', 'out of bounds'][int(arr['outcome'][episode])]}"
+                 "\npi_0 (q = 0) blue, pi_1 (q = 1) green")
+    t = dt * np.arange(min(k_end, len(q)))
+    ax1 = fig.add_subplot(2, 2, 2)
+    ax1.step(t, q[:len(t)], where="post")
+    ax1.set(ylabel="q", yticks=[0, 1], title=f"{int(arr['q_switches'][episode])} q switches, "
+                                             f"{int(arr['lambda_switches'][episode])} lambda switches")
+    ax2 = fig.add_subplot(2, 2, 4, sharex=ax1)
+    ax2.step(t, lam[:len(t)] + 1, where="post", color="tab:red")
+    ax2.set(ylabel="lambda (obstacle)", xlabel="t [s]", yticks=range(1, ev.layout.n_obstacles + 1))
+    for a in (ax1, ax2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
