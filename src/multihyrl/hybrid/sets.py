@@ -121,8 +121,8 @@ class Sets:
         return path
 
 
-jax.tree_util.register_dataclass(Sets, data_fields=["labels", "distance"],
-                                 meta_fields=["critical_points", "partition", "voronoi", "distance_extent"])
+jax.tree_util.register_dataclass(Sets, data_fields=["labels", "distance", "critical_points"],
+                                 meta_fields=["partition", "voronoi", "distance_extent"])
 
 
 def boundary_distances(labels: np.ndarray, cfg: PartitionConfig, extent: float) -> np.ndarray:
