@@ -129,3 +129,19 @@ def test_distance_to_boundary():
     d1 = np.asarray(sets.distance_to_boundary(1, pts))
     assert d0[0] > 0.5 and d0[1] == 0 and d1[1] > 0.5 and d1[0] == 0  # above: only in M0; below: only in M1
     assert d0[2] > 0.5 and d1[2] > 0.5  # p* lies deep in the overlap
+
+
+@SHIPPED
+def test_bound_raster_matches_exact_membership_on_its_points():
+    sets = S.load()
+    layout = layouts.load("paper-4")
+    bound = sets.bind(layout, jnp.zeros(2), resolution=0.05)
+    axis = np.linspace(-10, 10, 401, dtype=np.float32)
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.choice(axis, 5000), rng.choice(axis, 5000)])  # raster points: exact
+    np.testing.assert_array_equal(np.asarray(bound.members(pts)), np.asarray(sets.members(layout, jnp.zeros(2), pts)))
+    for q, l in [(0, 0), (1, 3)]:
+        np.testing.assert_array_equal(np.asarray(bound.contains(q, l, pts)),
+                                      np.asarray(sets.contains(layout, jnp.zeros(2), q, l, pts)))
+    with pytest.raises(ValueError, match="static"):
+        sets.bind(layouts.load("moving"), jnp.zeros(2))

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..config import PAPER
 from ..errors import CheckpointError
 from .partition import PartitionConfig
 from .voronoi import VoronoiConfig, relaxed_cells
@@ -104,6 +105,26 @@ class Sets:
         in_q = (lab == q) | (lab == 2)
         return in_q & jnp.take(self.cells(layout, positions, t), jnp.asarray(l), axis=-1)
 
+    def bind(self, layout, setpoint, resolution: float = 0.01, chunk: int = 1 << 20) -> "BoundSets":
+        """Precompute every M^ext_{q,l} of one static layout and set point on a world raster
+        (`resolution`, over the world box): membership then costs one lookup. Exact at the
+        raster's points; elsewhere the nearest raster point answers (error <= resolution / sqrt 2)."""
+        if not layout.is_static:
+            raise ValueError("bind() needs a static layout; use contains() for moving obstacles")
+        n_sets = 2 * layout.n_obstacles
+        if n_sets > 32:
+            raise ValueError("bind() packs 2 N memberships into 32 bits: at most 16 obstacles")
+        bound = float(PAPER.world_bound)
+        axis = np.linspace(-bound, bound, int(round(2 * bound / resolution)) + 1, dtype=np.float32)
+        gx, gy = np.meshgrid(axis, axis)
+        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        weights = jnp.asarray(1 << np.arange(n_sets, dtype=np.uint64), jnp.uint32).reshape(2, -1)
+        pack = jax.jit(lambda s, p: jnp.sum(s.members(layout, setpoint, p).astype(jnp.uint32) * weights,
+                                            axis=(-2, -1), dtype=jnp.uint32))
+        bits = np.concatenate([np.asarray(pack(self, jnp.asarray(pts[i:i + chunk])))
+                               for i in range(0, len(pts), chunk)])
+        return BoundSets(bits=jnp.asarray(bits.reshape(gx.shape)), extent=bound, n_obstacles=layout.n_obstacles)
+
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path, **meta) -> Path:
         from ..learning.checkpoint import git_commit, params_hash
@@ -123,6 +144,35 @@ class Sets:
 
 jax.tree_util.register_dataclass(Sets, data_fields=["labels", "distance", "critical_points"],
                                  meta_fields=["partition", "voronoi", "distance_extent"])
+
+
+@dataclass(frozen=True)
+class BoundSets:
+    """`Sets.bind(layout, setpoint)`: bit q N + l of `bits[row, col]` = membership of that
+    world raster point in M^ext_{q,l} (q in {0, 1}, l 0-based)."""
+
+    bits: jax.Array
+    extent: float = 10.0
+    n_obstacles: int = 1
+
+    def _cell(self, positions):
+        n = self.bits.shape[-1]
+        res = 2 * self.extent / (n - 1)
+        ij = jnp.clip(jnp.round((jnp.asarray(positions, jnp.float32) + self.extent) / res).astype(jnp.int32), 0, n - 1)
+        return self.bits[ij[..., 1], ij[..., 0]]
+
+    def contains(self, q, l, positions):
+        shift = jnp.asarray(q, jnp.uint32) * self.n_obstacles + jnp.asarray(l, jnp.uint32)
+        return ((self._cell(positions) >> shift) & 1).astype(bool)
+
+    def members(self, positions):
+        """bool (..., 2, N), like `Sets.members`."""
+        bits = self._cell(positions)[..., None]
+        flags = (bits >> jnp.arange(2 * self.n_obstacles, dtype=jnp.uint32)) & 1
+        return flags.astype(bool).reshape(bits.shape[:-1] + (2, self.n_obstacles))
+
+
+jax.tree_util.register_dataclass(BoundSets, data_fields=["bits"], meta_fields=["extent", "n_obstacles"])
 
 
 def boundary_distances(labels: np.ndarray, cfg: PartitionConfig, extent: float) -> np.ndarray:
