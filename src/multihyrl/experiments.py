@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from . import layouts
-from .artifacts import ROOT, agent_path, load_policy
+from .artifacts import ROOT, load_policy
 from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate,
                   parse_ics, plot_evaluations)
 

@@ -22,6 +22,17 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, out: str | Path, dpi: int = 110) -> Path:
+    """tight_layout, create the folder, write the PNG, close the figure."""
+    plt = _pyplot()
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
 def render_rgb(layout: Layout, setpoint, pose=None, config: EnvConfig = PAPER, size: int = 400, t: float = 0.0):
     """An RGB uint8 (size, size, 3) picture of the world: obstacles grey, p* red, vehicle orange,
     its bird's-eye-view square yellow (the Gymnasium `render()`)."""
@@ -82,12 +93,7 @@ def plot_layout(layout: Layout, setpoint, pose, out: str | Path, config: EnvConf
     ax_img.set(xlabel="body x (forward)", ylabel="body y (left)",
                title=f"image at p = ({p[0]:.2f}, {p[1]:.2f}), theta = {theta:.2f}\n"
                      f"e_p = {float(vector[0]):.2f}, e_theta = {float(vector[1]):.2f}")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = None) -> Path:
@@ -113,12 +119,7 @@ def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = 
     ax.set(xlim=(-6, 1), ylim=(-2, 2), aspect="equal", xlabel="x", ylabel="y",
            title="Algorithm 1: divergent pairs' points by iteration")
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float = 0.04, extent: float = 9.0) -> Path:
@@ -146,12 +147,7 @@ def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float
     draw_obstacles(ax, layout, setpoint, numbers=True)
     ax.set(xlim=(-extent, extent), ylim=(-extent, extent), aspect="equal",
            title=f"{layout.name}: M_0,l (blue), M_1,l (green), overlap (red)")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> Path:
@@ -187,9 +183,4 @@ def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> 
     ax2.set(ylabel="lambda (obstacle)", xlabel="t [s]", yticks=range(1, ev.layout.n_obstacles + 1))
     for a in (ax1, ax2):
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)

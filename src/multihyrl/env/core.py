@@ -91,14 +91,26 @@ def sample_start(key, params: EnvParams, config: EnvConfig = PAPER):
     """
     key_heading, key_pos = jax.random.split(key)
     r_min = config.start_setpoint_min_factor * config.obstacle_radius
-    r_max = config.start_setpoint_max
+
+    def accept(cand):
+        return valid_start(cand, params, config) & jnp.all(jnp.abs(cand) < config.start_box, axis=-1)
+
+    position = sample_annulus(key_pos, params.setpoint, r_min, config.start_setpoint_max, accept,
+                              config.start_candidates)
+    return position, heading_towards(key_heading, params.setpoint, position, config.start_heading_spread)
+
+
+def sample_annulus(key, centre, r_min: float, r_max: float, accept: Callable, candidates: int):
+    """A point uniform on {r_min < |p - centre| < r_max} restricted to `accept(p)`: exact
+    rejection sampling in rounds of `candidates` area-uniform draws (lax.while_loop) until a
+    round holds an accepted one; the first accepted is returned."""
 
     def draw(k):
-        u = jax.random.uniform(k, (config.start_candidates, 2))
+        u = jax.random.uniform(k, (candidates, 2))
         radius = jnp.sqrt(r_min**2 + u[:, 0] * (r_max**2 - r_min**2))
         angle = 2 * jnp.pi * u[:, 1]
-        cand = params.setpoint + radius[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
-        ok = valid_start(cand, params, config) & jnp.all(jnp.abs(cand) < config.start_box, axis=-1)
+        cand = centre + radius[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+        ok = accept(cand)
         return cand[jnp.argmax(ok)], jnp.any(ok)
 
     def round_(carry):
@@ -106,11 +118,14 @@ def sample_start(key, params: EnvParams, config: EnvConfig = PAPER):
         k, sub = jax.random.split(k)
         return (k, *draw(sub))
 
-    _, position, _ = jax.lax.while_loop(lambda c: ~c[2], round_, round_((key_pos, jnp.zeros(2), False)))
-    towards = jnp.arctan2(*(params.setpoint - position)[::-1])
-    heading = towards + jax.random.uniform(key_heading, (), minval=-config.start_heading_spread,
-                                           maxval=config.start_heading_spread)
-    return position, heading
+    _, position, _ = jax.lax.while_loop(lambda c: ~c[2], round_, round_((key, jnp.zeros(2), False)))
+    return position
+
+
+def heading_towards(key, setpoint, position, spread: float):
+    """The heading pointing from `position` at p*, plus U(-spread, spread)."""
+    towards = jnp.arctan2(*(setpoint - position)[::-1])
+    return towards + jax.random.uniform(key, (), minval=-spread, maxval=spread)
 
 
 def initial_state(key, params: EnvParams, config: EnvConfig = PAPER) -> EnvState:

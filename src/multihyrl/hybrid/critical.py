@@ -18,8 +18,11 @@ All rollouts of one iteration run in one jitted, vmapped call.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -124,8 +127,6 @@ def find_critical_points(policy, cfg: CriticalConfig = CriticalConfig(), seed: i
     delta, dt = cfg.delta0, cfg.env.dt
     key = jax.random.PRNGKey(seed)
     history = []
-    import time
-
     t0 = time.perf_counter()
     bar = tqdm(range(cfg.n_it), desc="critical points", disable=not progress)
     for it in bar:
@@ -162,9 +163,6 @@ def find_critical_points(policy, cfg: CriticalConfig = CriticalConfig(), seed: i
 def save_critical_points(result: dict, path, agent: str = "") -> Path:
     """`FILE.npz` (critical points, per-iteration found points) + `FILE.json` (config, seed,
     agent and its hash, per-iteration statistics)."""
-    import json
-    from pathlib import Path
-
     from ..artifacts import agent_path
     from ..learning.checkpoint import git_commit, read_sidecar
 
@@ -185,9 +183,6 @@ def save_critical_points(result: dict, path, agent: str = "") -> Path:
 
 def load_critical_points(path=None) -> dict:
     """Critical points saved by `save_critical_points` (default: the shipped ones)."""
-    import json
-    from pathlib import Path
-
     from ..artifacts import ROOT
     from ..errors import CheckpointError
 

@@ -36,25 +36,13 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
 
     def initial_state(key):
         k_pos, k_head = jax.random.split(key)
-        centre = params.layout.centres_at(0.0)[0]
 
-        def draw(k):
-            u = jax.random.uniform(k, (env.start_candidates * 4, 2))
-            radius = reach * jnp.sqrt(u[:, 0])
-            angle = 2 * jnp.pi * u[:, 1]
-            cand = centre + radius[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
-            ok = E.valid_start(cand, params, env) & (sets.distance_to_boundary(q, cand) > 0)
-            return cand[jnp.argmax(ok)], jnp.any(ok)
+        def accept(cand):
+            return E.valid_start(cand, params, env) & (sets.distance_to_boundary(q, cand) > 0)
 
-        def round_(carry):
-            k, _, _ = carry
-            k, sub = jax.random.split(k)
-            return (k, *draw(sub))
-
-        _, position, _ = jax.lax.while_loop(lambda c: ~c[2], round_, round_((k_pos, jnp.zeros(2), False)))
-        towards = jnp.arctan2(*(params.setpoint - position)[::-1])
-        heading = towards + jax.random.uniform(k_head, (), minval=-env.start_heading_spread,
-                                               maxval=env.start_heading_spread)
+        position = E.sample_annulus(k_pos, params.layout.centres_at(0.0)[0], 0.0, reach, accept,
+                                    4 * env.start_candidates)
+        heading = E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread)
         return E.EnvState(position=position, heading=E.wrap_angle(heading), step=jnp.int32(0))
 
     def transition(state, action):

@@ -11,7 +11,6 @@ queries are batched, jittable lookups; `Sets` is a pytree.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 

@@ -43,7 +43,7 @@ def read_curve(path: Path) -> list[dict]:
 
 
 def plot_curve(rows: list[dict], out: Path, title: str) -> None:
-    from ..plots import _pyplot
+    from ..plots import _pyplot, save_figure
 
     if not rows:
         return
@@ -62,9 +62,7 @@ def plot_curve(rows: list[dict], out: Path, title: str) -> None:
     axes[2].legend()
     for ax in axes:
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    save_figure(fig, out, dpi=100)
 
 
 def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,

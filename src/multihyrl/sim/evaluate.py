@@ -117,7 +117,7 @@ def plot_evaluations(evaluations: list[Evaluation], out: str | Path, titles: lis
                      ncols: int | None = None) -> Path:
     """Trajectory panels in the style of Figs. 3 and 6: one panel per (evaluation, setting);
     obstacles grey, trajectories in alternating colours, x at starts, o at ends, star at p*."""
-    from ..plots import _pyplot, draw_obstacles
+    from ..plots import _pyplot, draw_obstacles, save_figure
 
     plt = _pyplot()
     panels = [(ev, i) for ev in evaluations for i in range(len(ev.attacks))]
@@ -145,9 +145,4 @@ def plot_evaluations(evaluations: list[Evaluation], out: str | Path, titles: lis
         ax.tick_params(labelsize=6)
     for n in range(len(panels), nrows * ncols):
         axes[n // ncols][n % ncols].axis("off")
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
