@@ -298,6 +298,18 @@ def cmd_bench_sets(args) -> None:
     write_json(bench_sets(layout=args.layout, batch=args.batch), args.json)
 
 
+def _training_arguments(p, default_out: str | None) -> None:
+    """The options every `multihyrl train ...` command shares."""
+    p.add_argument("--steps", type=int, help="total env steps (default: the config's, 5,000,000 for paper)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=default_out, required=default_out is None, metavar="DIR")
+    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override one PPO field (repeatable)")
+    p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (one log line per update)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -330,28 +342,14 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train agents with PPO (background-friendly, resumable)")
     tsub = train.add_subparsers(dest="train_command", required=True, metavar="AGENT")
     p = tsub.add_parser("normal", help="the normal agent of Sec. 3.2 in the canonical setting")
-    p.add_argument("--steps", type=int, help="total env steps (default: the config's, 5,000,000 for paper)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="runs/normal", metavar="DIR")
-    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
-    p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override one PPO field (repeatable)")
-    p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs)")
+    _training_arguments(p, default_out="runs/normal")
     p.set_defaults(func=cmd_train_normal)
 
     p = tsub.add_parser("hybrid", help="pi_0 / pi_1 of Sec. 4.4, restricted to M^ext_q, from the normal agent")
     p.add_argument("--mode", type=int, choices=[0, 1], required=True, help="q: 0 = M^ext_0 (clockwise), 1 = M^ext_1")
-    p.add_argument("--steps", type=int, help="total env steps (default: the config's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--resume", action="store_true")
     p.add_argument("--init", default="normal", help="agent to start from (footnote 8)")
     p.add_argument("--sets", default=None, metavar="FILE", help="default: the shipped sets")
-    p.add_argument("--config", default="paper")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE")
-    p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
-    p.add_argument("--no-progress", action="store_true")
+    _training_arguments(p, default_out=None)
     p.set_defaults(func=cmd_train_hybrid)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")

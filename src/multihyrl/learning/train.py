@@ -83,7 +83,12 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
             raise CheckpointError(f"'{out}' already holds a training run; pass --resume to continue it "
                                   f"or choose another --out")
         runner, info = load_run(ckpt, runner)
-        for key in ("config", "seed", "name"):
+        # a resumed run may be extended (--steps larger); everything else must match
+        same = lambda c: {k: v for k, v in (c or {}).items() if k != "total_steps"}  # noqa: E731
+        if same(info.get("config")) != same(run_meta["config"]):
+            raise CheckpointError(f"cannot resume '{out}': its PPO config differs from this command's "
+                                  f"(only --steps may change)")
+        for key in ("seed", "name"):
             if info.get(key) != run_meta[key]:
                 raise CheckpointError(f"cannot resume '{out}': its {key} differs from this command's "
                                       f"({info.get(key)!r} vs {run_meta[key]!r})")
