@@ -170,7 +170,9 @@ def simulate(controller, layout: Layout, setpoint, starts, attack, keys, cfg: Si
     result = {"outcome": outcome, "time": t_end, "final_position": pos, "final_heading": head,
               "final_distance": final_distance, "path_length": length, "min_clearance": clearance,
               "u_r_sign_changes": changes, "start": starts}
-    result.update(controller_summary(controller, trace, logic, cfg))
+    summary = getattr(controller, "summary", None)  # per-episode statistics a controller reports
+    if summary is not None:
+        result.update(summary(logic))
     if cfg.record_trajectory:
         result["trajectory"] = jnp.concatenate([position[:, None], jnp.moveaxis(trace["position"], 0, 1)], axis=1)
         result["actions"] = jnp.moveaxis(trace["action"], 0, 1)
@@ -178,8 +180,3 @@ def simulate(controller, layout: Layout, setpoint, starts, attack, keys, cfg: Si
         result["logic_trace"] = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1), trace["logic"])
     return result
 
-
-def controller_summary(controller, trace, logic, cfg: SimConfig) -> dict[str, Any]:
-    """Per-episode statistics a controller reports about itself (e.g. switch counts)."""
-    summary = getattr(controller, "summary", None)
-    return summary(logic) if summary is not None else {}
