@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Rebuild every shipped artefact from scratch, in order, exactly as they were made
-# (docs/ARTIFACTS.md). About 1.5 hours on a 2-core CPU; run it in the background:
+# (docs/ARTIFACTS.md). About 2 hours on a 2-core CPU; run it in the background:
 #   nohup scripts/reproduce_artifacts.sh runs/repro > runs/repro.log 2>&1 &
 # Each training step is resumable: re-running the script continues where it stopped.
 set -euo pipefail
 OUT=${1:-runs/repro}
-HYBRID_STEPS=${HYBRID_STEPS:-1000000}
+HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # per stage; two stages per policy
 mkdir -p "$OUT"
 resume() { [ -f "$1/checkpoint/run.json" ] && echo --resume || true; }
 
@@ -19,5 +19,7 @@ multihyrl partition --critical "$OUT/sets/critical_points.npz" --out "$OUT/sets/
 for q in 0 1; do
   [ -f "$OUT/pi$q/agent.npz" ] || multihyrl train hybrid --mode $q --steps "$HYBRID_STEPS" --seed 0 \
       --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi$q" --no-progress $(resume "$OUT/pi$q")
+  [ -f "$OUT/pi${q}b/agent.npz" ] || multihyrl train hybrid --mode $q --steps "$HYBRID_STEPS" --seed 1 \
+      --init "$OUT/pi$q/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi${q}b" --no-progress $(resume "$OUT/pi${q}b")
 done
-echo "done: copy $OUT/{normal,pi0,pi1}/agent.* and curve.* and $OUT/sets/* into src/multihyrl/artifacts/ to ship them"
+echo "done: ship $OUT/normal, $OUT/pi0b, $OUT/pi1b (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"
