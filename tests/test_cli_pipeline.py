@@ -2,10 +2,11 @@
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
-from multihyrl.artifacts import AGENTS
+from multihyrl.artifacts import AGENTS, ROOT
 from multihyrl.cli import main
 from multihyrl.hybrid import partition as P
 from multihyrl.hybrid.sets import from_arrays
@@ -36,6 +37,20 @@ def test_hybrid_controller_runs(tmp_path):
                  "--ics", "circle:7:8", "--json", str(out)]) == 0
     s = json.loads(out.read_text())["settings"][0]
     assert "q_switches" in s["episodes"][0] and "mean_lambda_switches" in s
+
+
+def test_hybrid_agent_spec(tmp_path):
+    """hybrid:pi0=...,pi1=...,sets=... mixes policies and sets; a malformed spec is refused."""
+    from multihyrl.experiments import make_controller
+
+    spec = f"hybrid:pi0=authors-pi0,pi1=authors-pi1,sets={ROOT / 'authors' / 'sets.npz'}"
+    mixed, authors = make_controller(spec), make_controller("authors-hybrid")
+    np.testing.assert_array_equal(mixed.sets.labels, authors.sets.labels)
+    for a, b in zip(jax.tree.leaves((mixed.pi0, mixed.pi1)), jax.tree.leaves((authors.pi0, authors.pi1))):
+        np.testing.assert_array_equal(a, b)
+    assert main(["evaluate", "--layout", "paper-4", "--agent", spec, "--noise", "0,0", "--ics", "circle:7:4"]) == 0
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid:pi2=x", "--ics", "circle:7:4"]) == 2
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid:pi0=nope", "--ics", "circle:7:4"]) == 2
 
 
 def test_critical_points_cli(tmp_path):

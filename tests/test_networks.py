@@ -24,6 +24,29 @@ def test_conv_matches_reference_convolution():
     assert ours.shape == (2, 30, 30, 5)
 
 
+@pytest.mark.parametrize("stride", [1, 2])
+def test_conv_gradient_matches_reference_convolution(stride):
+    """The custom VJP (weight gradient as one dilated lax.conv) equals autodiff of the reference."""
+    x = (jax.random.uniform(jax.random.PRNGKey(0), (5, 64, 64)) < 0.3).astype(jnp.float32)
+    w = jax.random.normal(jax.random.PRNGKey(1), (2, 1, 6, 6))
+    b = jnp.array([0.1, -0.2])
+    n = (64 - 6) // stride + 1
+    probe = jax.random.normal(jax.random.PRNGKey(2), (5, 2, n, n))
+
+    def ref_loss(w, b):
+        y = jax.lax.conv_general_dilated(x[:, None], w, (stride, stride), "VALID",
+                                         dimension_numbers=("NCHW", "OIHW", "NCHW")) + b[None, :, None, None]
+        return jnp.sum(jnp.tanh(y) * probe)
+
+    def our_loss(w, b):
+        y = conv2d_batch_last(jnp.moveaxis(x, 0, -1), w, b, stride)
+        return jnp.sum(jnp.tanh(jnp.moveaxis(y, -1, 0)) * probe)
+
+    ref, ours = jax.grad(ref_loss, argnums=(0, 1))(w, b), jax.jit(jax.grad(our_loss, argnums=(0, 1)))(w, b)
+    for r, o in zip(ref, ours):
+        np.testing.assert_allclose(np.asarray(o), np.asarray(r), rtol=1e-4, atol=1e-3)
+
+
 def test_max_pool_matches_numpy():
     x = np.random.default_rng(0).normal(size=(2, 30, 30, 3)).astype(np.float32)
     ref = x.reshape(2, 15, 2, 15, 2, 3).max(axis=(2, 4))

@@ -86,8 +86,32 @@ def test_rough_labels_regions():
     assert np.polyval(line, -2.0) == pytest.approx(0.0, abs=1e-9) and np.polyval(line, 0.0) == pytest.approx(0, abs=1e-9)
     lab = P.rough_labels(np.array([[-4.0, 0.3], [0.5, 0.5], [-1.0, 0.1], [3.0, 3.0], [3.0, -3.0], [-2.0, 0.1]]),
                          hull, line, cfg)
-    # S1 (hull), S2 (near p*), S3 (centre line), S4 (above), S5 (below), inside the obstacle: by side
-    assert lab.tolist() == [2, 2, 2, 0, 1, 0]
+    # S1 (hull), S2 (near p*), S3 (centre line), S4 (above), S5 (below), S3 inside the obstacle
+    assert lab.tolist() == [2, 2, 2, 0, 1, 2]
+    # Sec. 4.3's text: the band stops at the obstacle, whose inside is labelled by side
+    text = P.rough_labels(np.array([[-2.0, 0.1], [-2.0, -0.1], [-2.6, 0.1]]), hull, line,
+                          cfg.replace(s3_outside_obstacle=True))
+    assert text.tolist() == [0, 1, 2]
+
+
+def test_label_cache_keeps_the_rough_overlap():
+    """keep_rough_overlap: S1-S3 stay label 2 after smoothing, nothing else changes; the pure
+    SVM labels are the paper's (checked on a coarse grid)."""
+    cp = np.array([[-4.0, 0.0], [-3.5, 0.1], [-4.5, -0.1]])
+    keep = P.PartitionConfig(grid=60, cache_resolution=0.05, cache_extent=8.0)
+    pure = keep.replace(keep_rough_overlap=False)
+    hull, pc = P.smoothed_hull(cp, keep)
+    line = P.centre_line(pc, keep)
+    pts = P.training_grid(keep)
+    svm = P.svm_arrays(P.fit_svm(pts, P.rough_labels(pts, hull, line, keep), keep))
+    with_rough, svm_only = P.label_cache(svm, hull, line, keep), P.label_cache(svm, hull, line, pure)
+    axis = P.cache_axis(keep)
+    gx, gy = np.meshgrid(axis, axis)
+    rough = P.rough_labels(np.column_stack([gx.ravel(), gy.ravel()]), hull, line, keep).reshape(gx.shape)
+    assert np.all(with_rough[rough == 2] == 2)
+    np.testing.assert_array_equal(with_rough[rough != 2], svm_only[rough != 2])
+    assert P.overlap_disc_radius(with_rough, keep) >= keep.c5
+    assert P.minimum_overlap_width(with_rough, keep) >= P.minimum_overlap_width(svm_only, pure)
 
 
 SHIPPED = pytest.mark.skipif(not (ROOT / "sets" / "sets.npz").exists(), reason="sets not shipped")
@@ -100,13 +124,18 @@ def test_shipped_critical_points_and_overlap():
     assert np.all((cp[:, 0] >= -5.0) & (cp[:, 0] <= -2.5)) and np.all(np.abs(cp[:, 1]) < 0.6)
     sets = S.load()
     assert np.all(np.asarray(sets.label(cp)) == 2)
-    # S2 labels the open disc |p - p*| < 1.5 as overlap; the SVM smooths that edge, and the
-    # shipped sets contain the disc of radius 1.4536 (measured; docs/RESULTS.md), not all of 1.5.
+    # S2: the open disc |p - p*| < 1.5 lies in the overlap (kept after smoothing, README)
     rng = np.random.default_rng(0)
-    r = 1.45 * np.sqrt(rng.uniform(0, 1, 5000))
-    a = rng.uniform(-np.pi, np.pi, 5000)
+    r = 1.5 * np.sqrt(rng.uniform(0, 1, 20000)) * (1 - 1e-3)
+    a = rng.uniform(-np.pi, np.pi, 20000)
     disc = np.column_stack([r * np.cos(a), r * np.sin(a)])
     assert np.all(np.asarray(sets.label(disc)) == 2)
+    assert P.overlap_disc_radius(np.asarray(sets.labels), sets.partition) >= 1.5 - 1e-9
+    # the S3 band runs through the obstacle (DESIGN.md §5): the overlap is wider than the
+    # largest perceived jump of the paper's noise mapped into the canonical frame
+    assert P.minimum_overlap_width(np.asarray(sets.labels), sets.partition, None) > 0.35
+    inside = np.array([[-2.0, 0.0], [-2.4, 0.05], [-1.6, -0.05]])
+    assert np.all(np.asarray(sets.label(inside)) == 2)
 
 
 @SHIPPED

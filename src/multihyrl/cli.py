@@ -24,6 +24,24 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return values
 
 
+def _command_line() -> str:
+    """The command as typed, for artefact sidecars ('' when not run from the `multihyrl` script)."""
+    return "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
+
+
+def _fraction(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got '{text}'") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
+    return value
+
+
 def write_json(data: dict, path: str | None) -> None:
     """Print `data` as JSON and, with a path, also write it there."""
     text = json.dumps(data, indent=2)
@@ -144,7 +162,7 @@ def cmd_train_normal(args) -> None:
     from .learning.train import run_training
 
     cfg = _ppo_config(args)
-    command = "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
+    command = _command_line()
     path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
                         name="normal", command=command, progress=not args.no_progress)
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
@@ -159,13 +177,14 @@ def cmd_train_hybrid(args) -> None:
 
     cfg = _ppo_config(args)
     init_params, init_info = load_agent(agent_path(args.init))
-    task = set_task(load(args.sets), args.mode, cfg.env)
-    command = "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
+    task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
+    command = _command_line()
     path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
                         task=task, init_from=init_params, name=f"pi{args.mode}", command=command,
                         progress=not args.no_progress,
                         extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
-                                    "sets": str(args.sets or "shipped"), "mode": args.mode})
+                                    "sets": str(args.sets or "shipped"), "mode": args.mode,
+                                    "critical_start_fraction": args.critical_start_fraction})
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
 
 
@@ -275,10 +294,14 @@ def cmd_partition(args) -> None:
     from .hybrid.sets import from_arrays
 
     critical = load_critical_points(args.critical)
-    built = partition.build(critical["critical_points"])
-    sets = from_arrays(built["labels"], critical["critical_points"])
-    path = sets.save(args.out, svm=built["svm"], stats=built["stats"], critical_points_file=str(args.critical),
-                     source_agent=critical.get("agent"), source_agent_sha256=critical.get("agent_sha256"))
+    cfg = partition.PartitionConfig(keep_rough_overlap=not args.pure_svm,
+                                    s3_outside_obstacle=args.s3_outside_obstacle)
+    built = partition.build(critical["critical_points"], cfg)
+    sets = from_arrays(built["labels"], critical["critical_points"], cfg)
+    path = sets.save(args.out, svm=built["svm"], stats=built["stats"],
+                     critical_points_file=str(args.critical or "shipped"), source_agent=critical.get("agent"),
+                     source_agent_sha256=critical.get("agent_sha256"), command=_command_line(),
+                     wall_s=round(built["stats"]["seconds"], 1))
     print(json.dumps(built["stats"], indent=1))
     print(f"wrote {path}")
 
@@ -349,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", type=int, choices=[0, 1], required=True, help="q: 0 = M^ext_0 (clockwise), 1 = M^ext_1")
     p.add_argument("--init", default="normal", help="agent to start from (footnote 8)")
     p.add_argument("--sets", default=None, metavar="FILE", help="default: the shipped sets")
+    p.add_argument("--critical-start-fraction", type=_fraction, default=0.0, metavar="F",
+                   help="fraction of starts drawn near the critical points (default 0: uniform on M^ext_q, DESIGN.md §6)")
     _training_arguments(p, default_out=None)
     p.set_defaults(func=cmd_train_hybrid)
 
@@ -400,6 +425,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("partition", help="build the extended overlapping sets from critical points (Sec. 4.3)")
     p.add_argument("--critical", default=None, metavar="FILE", help="default: the shipped critical points")
     p.add_argument("--out", default="out/sets.npz", metavar="FILE")
+    p.add_argument("--pure-svm", action="store_true",
+                   help="the paper's pure SVM labels (default: the rough overlap S1-S3 is kept after smoothing)")
+    p.add_argument("--s3-outside-obstacle", action="store_true",
+                   help="stop the S3 band at the obstacle, as Sec. 4.3's text says (default: through it, as "
+                        "DESIGN.md §5 and the authors' released SVM have it)")
     p.set_defaults(func=cmd_partition)
     sets_p = sub.add_parser("sets", help="inspect the extended overlapping sets")
     ssub = sets_p.add_subparsers(dest="sets_command", required=True, metavar="ACTION")

@@ -14,19 +14,31 @@ from pathlib import Path
 
 from . import layouts
 from .artifacts import ROOT, load_policy
+from .errors import MultiHyRLError
 from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate,
                   parse_ics, plot_evaluations)
 
 
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
-    pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors')."""
-    if agent in ("hybrid", "authors-hybrid"):
-        from .hybrid.sets import load
-        from .hybrid.supervisor import HybridController
+    pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
+    `hybrid:pi0=A,pi1=B,sets=FILE` (any of the three replaced by agent names or files)."""
+    from .hybrid.sets import load
+    from .hybrid.supervisor import HybridController
 
-        prefix, sets = ("authors-", load(ROOT / "authors" / "sets.npz")) if agent == "authors-hybrid" else ("", load())
-        return HybridController(load_policy(f"{prefix}pi0"), load_policy(f"{prefix}pi1"), sets, name=agent)
+    if agent == "authors-hybrid":
+        return HybridController(load_policy("authors-pi0"), load_policy("authors-pi1"),
+                                load(ROOT / "authors" / "sets.npz"), name=agent)
+    if agent == "hybrid" or agent.startswith("hybrid:"):
+        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None}
+        for item in filter(None, agent.partition(":")[2].split(",")):
+            key, eq, value = item.partition("=")
+            if key not in parts or not eq or not value:
+                raise MultiHyRLError(f"--agent {agent}: expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE "
+                                     f"(any subset), got '{item}'")
+            parts[key] = value
+        return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), load(parts["sets"]),
+                                name=agent)
     return PolicyController(load_policy(agent), name=str(agent))
 
 

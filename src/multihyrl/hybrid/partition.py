@@ -7,11 +7,21 @@ Labels: 2 = overlap M0 ∩ M1 (regions S1-S3), 0 = M0 only (S4, above the centre
   by rho, sampled at 100 angles, then the convex hull); its centre p_c is the centroid of the
   hull's vertices.
 - S2: |p - p*| < c5 with c5 = min(2, distance from p* to the obstacle boundary).
-- S3: |p_y - y_c(p_x)| < c6 = 0.2 outside the obstacle, y_c the quadratic through p_c, the
-  obstacle centre and p*.
+- S3: |p_y - y_c(p_x)| < c6 = 0.2, y_c the quadratic through p_c, the obstacle centre and p*.
+  The band runs through the obstacle, as DESIGN.md §5 states it and as the authors' released
+  SVM has it (36 of its overlap support vectors lie inside the obstacle). Sec. 4.3's text adds
+  "and not inside the obstacle"; that matters because h^trans (B.2) shrinks the world around a
+  far obstacle, mapping points up to ~0.8 behind it (from p*) into the canonical obstacle,
+  where the text's labels would put M0-only and M1-only side by side with no overlap (and the
+  supervisor would chatter). `s3_outside_obstacle=True` gives the text's version.
 
 An RBF SVM (gamma 'auto') fitted on a 300 x 300 labelled grid over [-6, 6]^2 smooths the
-boundaries. Hot paths never call the SVM: its decision is evaluated once (in JAX, from the
+boundaries. Deviation (documented in the README): by default the rough overlap S1-S3 is kept
+in the overlap after smoothing (`keep_rough_overlap`), because the RBF smoothing pulls the
+edge of S2 inward (the pure SVM output holds the disc around p* only to radius 1.4536, not
+1.5) and Sec. 4.3 wants M^sigma and that disc inside M0 ∩ M1; this only adds overlap, so the
+overlap width can only grow. `keep_rough_overlap=False` (`multihyrl partition --pure-svm`)
+gives the paper's pure SVM labels. Hot paths never call the SVM: its decision is evaluated once (in JAX, from the
 support vectors, one-vs-one votes exactly as scikit-learn's `predict`) on a cached grid of
 0.01 resolution, and queries look the grid up. Beyond the SVM's training square the cache
 holds the rough labels S1-S5 themselves (the SVM has no data there to smooth).
@@ -42,6 +52,8 @@ class PartitionConfig:
     extent: float = 6.0
     svm_C: float = 1.0
     svm_gamma: str | float = "auto"
+    keep_rough_overlap: bool = True  # label 2 wherever S1-S3 say so, after smoothing (a deviation)
+    s3_outside_obstacle: bool = False  # True: the S3 band stops at the obstacle (Sec. 4.3's text)
     cache_resolution: float = 0.01
     cache_extent: float = 15.0  # covers every world point mapped into the canonical frame (B.2)
 
@@ -85,7 +97,9 @@ def rough_labels(points: np.ndarray, hull, line: np.ndarray, cfg: PartitionConfi
     outside_obstacle = np.hypot(points[:, 0] - cfg.obstacle[0], points[:, 1] - cfg.obstacle[1]) > cfg.obstacle_radius
     s1 = in_hull(hull, points)
     s2 = np.hypot(points[:, 0] - cfg.setpoint[0], points[:, 1] - cfg.setpoint[1]) < cfg.c5
-    s3 = (np.abs(points[:, 1] - yc) < cfg.c6) & outside_obstacle
+    s3 = np.abs(points[:, 1] - yc) < cfg.c6
+    if cfg.s3_outside_obstacle:
+        s3 &= outside_obstacle
     return np.where(s1 | s2 | s3, 2, np.where(points[:, 1] > yc, 0, 1)).astype(np.int8)
 
 
@@ -152,20 +166,24 @@ def cache_axis(cfg: PartitionConfig) -> np.ndarray:
 
 def label_cache(svm: dict, hull, line: np.ndarray, cfg: PartitionConfig, progress: bool = True) -> np.ndarray:
     """Labels on the cache grid (rows = y, columns = x): the SVM inside its training square,
-    the rough labels S1-S5 outside it."""
+    the rough labels S1-S5 outside it; with `keep_rough_overlap`, S1-S3 stay label 2."""
     axis = cache_axis(cfg)
     gx, gy = np.meshgrid(axis, axis)
     pts = np.column_stack([gx.ravel(), gy.ravel()])
-    labels = rough_labels(pts, hull, line, cfg)
+    rough = rough_labels(pts, hull, line, cfg)
+    labels = rough.copy()
     inside = np.all(np.abs(pts) <= cfg.extent, axis=1)
     labels[inside] = svm_predict(svm, pts[inside])
+    if cfg.keep_rough_overlap:
+        labels[rough == 2] = 2
     return labels.reshape(gx.shape)
 
 
-def minimum_overlap_width(labels: np.ndarray, cfg: PartitionConfig, clearance: float = 0.0) -> float:
-    """The narrowest part of the overlap M0 ∩ M1 between M0 \\ M1 and M1 \\ M0 in free space
-    inside the SVM's square: the smallest distance from a label-0 cell to a label-1 cell, both
-    at least `clearance` outside the obstacle (inside it the two sides meet, but no vehicle is there)."""
+def minimum_overlap_width(labels: np.ndarray, cfg: PartitionConfig, clearance: float | None = 0.0) -> float:
+    """The narrowest part of the overlap M0 ∩ M1 between M0 \\ M1 and M1 \\ M0 inside the SVM's
+    square: the smallest distance from a label-0 cell to a label-1 cell, both at least `clearance`
+    outside the obstacle, or anywhere with `clearance=None` (the canonical obstacle's inside
+    matters too: h^trans maps free space behind a far obstacle there)."""
     from scipy.ndimage import distance_transform_edt
 
     n = labels.shape[0]
@@ -174,9 +192,17 @@ def minimum_overlap_width(labels: np.ndarray, cfg: PartitionConfig, clearance: f
     window = labels[k:n - k, k:n - k]
     axis = cache_axis(cfg)[k:n - k]
     gx, gy = np.meshgrid(axis, axis)
-    free = np.hypot(gx - cfg.obstacle[0], gy - cfg.obstacle[1]) > cfg.obstacle_radius + clearance
+    free = (np.hypot(gx - cfg.obstacle[0], gy - cfg.obstacle[1]) > cfg.obstacle_radius + clearance
+            if clearance is not None else np.ones_like(gx, bool))
     to_one = distance_transform_edt(~((window == 1) & free)) * res
     return float(to_one[(window == 0) & free].min())
+
+
+def overlap_disc_radius(labels: np.ndarray, cfg: PartitionConfig) -> float:
+    """The largest r such that the open disc |p - p*| < r lies in the overlap (label 2) on the cache grid."""
+    axis = cache_axis(cfg)
+    gx, gy = np.meshgrid(axis, axis)
+    return float(np.hypot(gx - cfg.setpoint[0], gy - cfg.setpoint[1])[labels != 2].min())
 
 
 def build(critical_points: np.ndarray, cfg: PartitionConfig = PartitionConfig(), progress: bool = True) -> dict:
@@ -190,7 +216,7 @@ def build(critical_points: np.ndarray, cfg: PartitionConfig = PartitionConfig(),
     rough = rough_labels(pts, hull, line, cfg)
     svm = fit_svm(pts, rough, cfg)
     arrays = svm_arrays(svm)
-    fitted = svm_predict(arrays, pts)
+    fitted = svm_predict(arrays, pts)  # the SVM alone, for its accuracy
     cache = label_cache(arrays, hull, line, cfg, progress)
     stats = {"critical_points": int(len(critical_points)), "support_vectors": int(len(arrays["support_vectors"])),
              "n_support": arrays["n_support"].tolist(), "training_accuracy": float(np.mean(fitted == rough)),
@@ -198,5 +224,7 @@ def build(critical_points: np.ndarray, cfg: PartitionConfig = PartitionConfig(),
              "centre": p_c.tolist(), "centre_line": line.tolist(),
              "minimum_overlap_width": minimum_overlap_width(cache, cfg),
              "minimum_overlap_width_clearance_0.25": minimum_overlap_width(cache, cfg, 0.25),
+             "minimum_overlap_width_everywhere": minimum_overlap_width(cache, cfg, None),
+             "overlap_disc_radius": overlap_disc_radius(cache, cfg), "keep_rough_overlap": cfg.keep_rough_overlap,
              "seconds": time.perf_counter() - t0}
     return {"labels": cache, "svm": arrays, "stats": stats, "hull_vertices": hull.points[hull.vertices]}

@@ -29,19 +29,35 @@ def set_clearance(sets: Sets, q: int, position, layout, t=0.0):
     return jnp.where(to_set > 0, jnp.minimum(E.boundary_distance(layout, position, t), to_set), 0.0)
 
 
-def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical") -> Task:
-    """The PPO task of pi_q in the canonical setting."""
+def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
+             critical_start_fraction: float = 0.0) -> Task:
+    """The PPO task of pi_q in the canonical setting.
+
+    Starts: uniform on M^ext_q within 2 w_bev of the obstacle (DESIGN.md §6). With
+    `critical_start_fraction` f > 0, a fraction f of the starts is drawn instead uniformly from
+    the disc of radius rho around a random critical point (inside M^sigma, hence in the
+    overlap, on both sides of the centre line), the same support but more weight on the
+    region where pi_q must commit to one side. f = 0 is DESIGN.md's distribution.
+    """
+    if not 0.0 <= critical_start_fraction <= 1.0:
+        raise ValueError(f"critical_start_fraction must be in [0, 1], got {critical_start_fraction}")
     params = E.EnvParams.of(layouts.load(layout))
     reach = 2 * env.w_bev
+    critical = jnp.asarray(sets.critical_points, jnp.float32)
+    obstacle = params.layout.centres_at(0.0)[0]
+
+    def accept(cand):
+        near = jnp.linalg.norm(cand - obstacle, axis=-1) < reach  # for the critical-point discs
+        return E.valid_start(cand, params, env) & (sets.distance_to_boundary(q, cand) > 0) & near
 
     def initial_state(key):
         k_pos, k_head = jax.random.split(key)
-
-        def accept(cand):
-            return E.valid_start(cand, params, env) & (sets.distance_to_boundary(q, cand) > 0)
-
-        position = E.sample_annulus(k_pos, params.layout.centres_at(0.0)[0], 0.0, reach, accept,
-                                    4 * env.start_candidates)
+        position = E.sample_annulus(k_pos, obstacle, 0.0, reach, accept, 4 * env.start_candidates)
+        if critical_start_fraction > 0:
+            k_mix, k_pick, k_crit = jax.random.split(jax.random.fold_in(key, 1), 3)
+            centre = critical[jax.random.randint(k_pick, (), 0, critical.shape[0])]
+            near_critical = E.sample_annulus(k_crit, centre, 0.0, sets.partition.rho, accept, 4 * env.start_candidates)
+            position = jnp.where(jax.random.uniform(k_mix) < critical_start_fraction, near_critical, position)
         heading = E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread)
         return E.EnvState(position=position, heading=E.wrap_angle(heading), step=jnp.int32(0))
 

@@ -214,5 +214,7 @@ def load(path: str | Path | None = None) -> Sets:
         arrays = {k: data[k] for k in data.files}
     if params_hash(arrays) != info.get("sha256"):
         raise CheckpointError(f"'{path}' does not match its sidecar's hash (corrupt or replaced)")
-    partition = PartitionConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in info["partition"].items()})
+    # files from before these options: pure SVM labels, S3 stopped at the obstacle
+    fields = {"keep_rough_overlap": False, "s3_outside_obstacle": True, **info["partition"]}
+    partition = PartitionConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
     return from_arrays(arrays["labels"], arrays["critical_points"], partition, VoronoiConfig(**info["voronoi"]))

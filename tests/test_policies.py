@@ -1,0 +1,61 @@
+"""Sec. 4.4 / DESIGN.md §6: the set-restricted task of pi_q (starts and the barrier's clearance)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from multihyrl import sets as S
+from multihyrl.artifacts import ROOT
+from multihyrl.hybrid.policies import set_clearance, set_task
+from multihyrl import layouts
+
+pytestmark = pytest.mark.skipif(not (ROOT / "sets" / "sets.npz").exists(), reason="sets not shipped")
+
+
+@pytest.fixture(scope="module")
+def sets():
+    return S.load()
+
+
+def _starts(task, n=2000, seed=0):
+    states = jax.jit(jax.vmap(task.initial_state))(jax.random.split(jax.random.PRNGKey(seed), n))
+    return np.asarray(states.position), np.asarray(states.heading)
+
+
+@pytest.mark.parametrize("q", [0, 1])
+def test_starts_lie_in_the_set_near_the_obstacle(sets, q):
+    pos, heading = _starts(set_task(sets, q))
+    obstacle = np.array([-2.0, 0.0])
+    assert np.all(np.linalg.norm(pos - obstacle, axis=1) < 4.0)  # 2 w_bev
+    assert np.all(np.linalg.norm(pos - obstacle, axis=1) > 0.55)  # 1.1 r
+    assert np.all(np.asarray(sets.in_canonical(q, jnp.asarray(pos))))
+    towards = np.arctan2(-pos[:, 1], -pos[:, 0])
+    off = np.angle(np.exp(1j * (heading - towards)))
+    assert np.all(np.abs(off) <= np.pi / 2 + 1e-5)
+    # both sides of the obstacle's centre line are not equally likely: M^ext_q is one-sided
+    side = pos[:, 1] > 0
+    assert (side.mean() > 0.6) if q == 0 else (side.mean() < 0.4)
+
+
+def test_critical_start_fraction(sets):
+    cp = np.asarray(sets.critical_points)
+    uniform, _ = _starts(set_task(sets, 0))
+    focused, _ = _starts(set_task(sets, 0, critical_start_fraction=0.5))
+    near = lambda p: np.min(np.linalg.norm(p[:, None] - cp[None], axis=-1), axis=1) < sets.partition.rho  # noqa: E731
+    assert near(uniform).mean() < 0.15 and 0.4 < near(focused).mean() < 0.7
+    only, _ = _starts(set_task(sets, 1, critical_start_fraction=1.0))
+    assert np.all(near(only)) and np.all(np.asarray(sets.in_canonical(1, jnp.asarray(only))))
+    with pytest.raises(ValueError):
+        set_task(sets, 0, critical_start_fraction=1.5)
+
+
+def test_clearance_is_zero_outside_the_set(sets):
+    layout = layouts.load("canonical")
+    inside_0, outside_0 = jnp.array([[-2.0, 2.0]]), jnp.array([[-2.0, -2.0]])
+    assert float(set_clearance(sets, 0, inside_0[0], layout)) > 0
+    assert float(set_clearance(sets, 0, outside_0[0], layout)) == 0.0
+    assert float(set_clearance(sets, 1, outside_0[0], layout)) > 0
+    # inside the set, the clearance is at most the distance to the obstacle's boundary
+    near_obstacle = jnp.array([-2.0, 0.8])
+    assert float(set_clearance(sets, 0, near_obstacle, layout)) <= 0.3 + 1e-5
