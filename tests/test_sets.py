@@ -12,6 +12,7 @@ from multihyrl import layouts
 from multihyrl import sets as S
 from multihyrl.artifacts import ROOT
 from multihyrl.hybrid import partition as P
+from multihyrl.hybrid.sets import from_arrays
 from multihyrl.hybrid.critical import divergence, load_critical_points, symmetric_pairs
 from multihyrl.hybrid.voronoi import relaxed_cells
 
@@ -109,7 +110,19 @@ def test_label_cache_keeps_the_rough_overlap():
     gx, gy = np.meshgrid(axis, axis)
     rough = P.rough_labels(np.column_stack([gx.ravel(), gy.ravel()]), hull, line, keep).reshape(gx.shape)
     assert np.all(with_rough[rough == 2] == 2)
-    np.testing.assert_array_equal(with_rough[rough != 2], svm_only[rough != 2])
+    changed = with_rough != svm_only  # only towards 2, and only on S1-S3 or next to it (one-cell dilation)
+    assert np.all(with_rough[changed] == 2)
+    near = np.zeros_like(rough, bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            near |= np.roll(np.roll(rough == 2, di, 0), dj, 1)
+    assert np.all(near[changed])
+    # every point of S1-S3 (not just the cell centres) looks up as overlap
+    sets = from_arrays(with_rough, cp, keep, distance_extent=6.0)
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-6, 6, (20000, 2))
+    in_rough = P.rough_labels(pts, hull, line, keep) == 2
+    assert np.all(np.asarray(sets.label(pts[in_rough])) == 2)
     assert P.overlap_disc_radius(with_rough, keep) >= keep.c5
     assert P.minimum_overlap_width(with_rough, keep) >= P.minimum_overlap_width(svm_only, pure)
 

@@ -174,9 +174,13 @@ def label_cache(svm: dict, hull, line: np.ndarray, cfg: PartitionConfig, progres
     labels = rough.copy()
     inside = np.all(np.abs(pts) <= cfg.extent, axis=1)
     labels[inside] = svm_predict(svm, pts[inside])
+    labels = labels.reshape(gx.shape)
     if cfg.keep_rough_overlap:
-        labels[rough == 2] = 2
-    return labels.reshape(gx.shape)
+        # S1-S3 dilated by one cell, so that the nearest-cell lookup of every point of S1-S3 answers 2
+        from scipy.ndimage import binary_dilation
+
+        labels[binary_dilation(rough.reshape(gx.shape) == 2, structure=np.ones((3, 3), bool))] = 2
+    return labels
 
 
 def minimum_overlap_width(labels: np.ndarray, cfg: PartitionConfig, clearance: float | None = 0.0) -> float:
