@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Rebuild every shipped artefact from scratch, in order, exactly as they were made
-# (docs/ARTIFACTS.md). About 2 hours on a 2-core CPU; run it in the background:
+# (docs/ARTIFACTS.md). About 2.5 hours on a 2-core CPU; run it in the background:
 #   nohup scripts/reproduce_artifacts.sh runs/repro > runs/repro.log 2>&1 &
 # Each training step is resumable: re-running the script continues where it stopped.
 set -euo pipefail
 OUT=${1:-runs/repro}
-HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # per stage; two stages per policy
+HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # stage 1; stage 2 runs twice as long
 mkdir -p "$OUT"
 resume() { [ -f "$1/checkpoint/run.json" ] && echo --resume || true; }
 
@@ -19,7 +19,9 @@ multihyrl partition --critical "$OUT/sets/critical_points.npz" --out "$OUT/sets/
 for q in 0 1; do
   [ -f "$OUT/pi$q/agent.npz" ] || multihyrl train hybrid --mode $q --steps "$HYBRID_STEPS" --seed 0 \
       --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi$q" --no-progress $(resume "$OUT/pi$q")
-  [ -f "$OUT/pi${q}b/agent.npz" ] || multihyrl train hybrid --mode $q --steps "$HYBRID_STEPS" --seed 1 \
+  # stage 2: 2M steps (shipped: run to 1M, then extended to 2M with --resume: the same computation).
+  # The shipped pi_q were trained on the earlier sets (docs/ARTIFACTS.md); this trains on the current ones.
+  [ -f "$OUT/pi${q}b/agent.npz" ] || multihyrl train hybrid --mode $q --steps $((2 * HYBRID_STEPS)) --seed 1 \
       --init "$OUT/pi$q/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi${q}b" --no-progress $(resume "$OUT/pi${q}b")
 done
 echo "done: ship $OUT/normal, $OUT/pi0b, $OUT/pi1b (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"

@@ -26,7 +26,7 @@ def test_conv_matches_reference_convolution():
 
 @pytest.mark.parametrize("stride", [1, 2])
 def test_conv_gradient_matches_reference_convolution(stride):
-    """The custom VJP (weight gradient as one dilated lax.conv) equals autodiff of the reference."""
+    """Gradients through the shifted multiply-adds equal those of the reference convolution."""
     x = (jax.random.uniform(jax.random.PRNGKey(0), (5, 64, 64)) < 0.3).astype(jnp.float32)
     w = jax.random.normal(jax.random.PRNGKey(1), (2, 1, 6, 6))
     b = jnp.array([0.1, -0.2])

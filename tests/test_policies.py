@@ -59,3 +59,22 @@ def test_clearance_is_zero_outside_the_set(sets):
     # inside the set, the clearance is at most the distance to the obstacle's boundary
     near_obstacle = jnp.array([-2.0, 0.8])
     assert float(set_clearance(sets, 0, near_obstacle, layout)) <= 0.3 + 1e-5
+
+
+def test_train_hybrid_cli_records_its_inputs(tmp_path):
+    """A tiny `multihyrl train hybrid` run: starts from the normal agent, records the sets' hash."""
+    import json
+
+    from multihyrl.cli import main
+
+    out = tmp_path / "pi1"
+    args = ["train", "hybrid", "--mode", "1", "--steps", "256", "--out", str(out), "--set", "n_envs=2",
+            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--critical-start-fraction", "0.5"]
+    assert main(args) == 0
+    info = json.loads((out / "agent.json").read_text())
+    shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
+    assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
+    assert info["init_from"] == "normal" and info["steps"] == 256
+    with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
+        main(args[:-1] + ["1.5"])
+    assert exc.value.code == 2

@@ -36,6 +36,22 @@ def test_hysteresis_jump_of_q():
         assert int(q) == q0
 
 
+def test_eq37_tests_q_against_the_current_lambda():
+    """Leaving cell 0 for cell 1 where q = 0 does not fit: eq. 11 re-picks q for the new focus at
+    once; App. B.4's eq. 37 computes q+ from the pre-jump state (lambda = 0, not a member: no
+    hysteresis jump), and fixes q at the next sample."""
+    m = members([], [1])  # only in M_{1,1}
+    assert tuple(map(int, jump_map(m, jnp.int32(0), jnp.int32(0), KEY, "eq11"))) == (1, 1)
+    q, lam = jump_map(m, jnp.int32(0), jnp.int32(0), KEY, "eq37")
+    assert (int(q), int(lam)) == (0, 1)
+    assert tuple(map(int, jump_map(m, q, lam, KEY, "eq37"))) == (1, 1)
+    # where lambda stays, the two agree
+    for q0 in (0, 1):
+        for m in (members([0], []), members([], [0]), members([0], [0])):
+            assert [int(v) for v in jump_map(m, jnp.int32(q0), jnp.int32(0), KEY, "eq11")] == \
+                   [int(v) for v in jump_map(m, jnp.int32(q0), jnp.int32(0), KEY, "eq37")]
+
+
 def test_focus_jump_of_lambda():
     # p1 with lambda = 3: not in D^fcs_3, so lambda jumps to the only admissible obstacle
     q, lam = jump_map(members([0], []), jnp.int32(0), jnp.int32(2), KEY)

@@ -169,7 +169,7 @@ def cmd_train_normal(args) -> None:
 
 
 def cmd_train_hybrid(args) -> None:
-    from .artifacts import agent_path
+    from .artifacts import ROOT, agent_path
     from .hybrid.policies import set_task
     from .hybrid.sets import load
     from .learning.checkpoint import load_agent
@@ -177,13 +177,16 @@ def cmd_train_hybrid(args) -> None:
 
     cfg = _ppo_config(args)
     init_params, init_info = load_agent(agent_path(args.init))
-    task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
+    sets = load(args.sets)
+    sets_file = Path(args.sets).with_suffix(".json") if args.sets else ROOT / "sets" / "sets.json"
+    task = set_task(sets, args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
     command = _command_line()
     path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
                         task=task, init_from=init_params, name=f"pi{args.mode}", command=command,
                         progress=not args.no_progress,
                         extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
-                                    "sets": str(args.sets or "shipped"), "mode": args.mode,
+                                    "sets": str(args.sets or "shipped"),
+                                    "sets_sha256": json.loads(sets_file.read_text())["sha256"], "mode": args.mode,
                                     "critical_start_fraction": args.critical_start_fraction})
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
 

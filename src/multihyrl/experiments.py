@@ -22,23 +22,25 @@ from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWa
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
     pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
-    `hybrid:pi0=A,pi1=B,sets=FILE` (any of the three replaced by agent names or files)."""
+    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37` (any part replaced: agent names or files, `sets=authors` for the authors' sets, and
+    the jump map variant of `hybrid.supervisor.JUMP_MAPS`)."""
     from .hybrid.sets import load
-    from .hybrid.supervisor import HybridController
+    from .hybrid.supervisor import JUMP_MAPS, HybridController
 
     if agent == "authors-hybrid":
         return HybridController(load_policy("authors-pi0"), load_policy("authors-pi1"),
                                 load(ROOT / "authors" / "sets.npz"), name=agent)
     if agent == "hybrid" or agent.startswith("hybrid:"):
-        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None}
+        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None, "jump": "eq11"}
         for item in filter(None, agent.partition(":")[2].split(",")):
             key, eq, value = item.partition("=")
-            if key not in parts or not eq or not value:
-                raise MultiHyRLError(f"--agent {agent}: expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE "
-                                     f"(any subset), got '{item}'")
+            if key not in parts or not eq or not value or (key == "jump" and value not in JUMP_MAPS):
+                raise MultiHyRLError(f"--agent {agent}: expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE,"
+                                     f"jump={'|'.join(JUMP_MAPS)} (any subset), got '{item}'")
             parts[key] = value
-        return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), load(parts["sets"]),
-                                name=agent)
+        sets = ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"]
+        return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), load(sets),
+                                name=agent, jump=parts["jump"])
     return PolicyController(load_policy(agent), name=str(agent))
 
 

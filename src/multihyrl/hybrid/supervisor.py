@@ -25,12 +25,20 @@ from ..learning.policy import Policy
 from .sets import Sets
 
 
-def jump_map(members, q, lam, key):
-    """G of eq. 11 for one episode. members (2, N) bool: p' in M^ext_{q,l}.
+JUMP_MAPS = ("eq11", "eq37")
+"""`eq11`: G of Sec. 4.5, q+ tested against the new focus lambda'(x). `eq37`: App. B.4's
+sample-and-hold G_Hy, every component computed from the state before the jump, so q+ is
+tested against the current lambda (a q that does not fit the new lambda is fixed one sample later)."""
+
+
+def jump_map(members, q, lam, key, variant: str = "eq11"):
+    """G of eq. 11 (or eq. 37) for one episode. members (2, N) bool: p' in M^ext_{q,l}.
 
     Returns (q+, lambda+). If p' lies in no focus set (the sets do not cover it) the logic
     keeps its values.
     """
+    if variant not in JUMP_MAPS:
+        raise ValueError(f"jump map '{variant}': expected one of {JUMP_MAPS}")
     focus = members[0] | members[1]  # D^fcs_l, (N,)
     keep_focus = focus[lam]
     n = focus.shape[0]
@@ -38,8 +46,9 @@ def jump_map(members, q, lam, key):
     priority = jnp.where(focus, jax.random.uniform(key, (n,)), -1.0)
     gamma = jnp.where(jnp.any(focus), jnp.argmax(priority), lam)
     lam_new = jnp.where(keep_focus, lam, gamma).astype(jnp.int32)
-    in_q = members[q, lam_new]
-    in_other = members[1 - q, lam_new]
+    lam_q = lam_new if variant == "eq11" else lam  # the obstacle whose D^hyst decides q
+    in_q = members[q, lam_q]
+    in_other = members[1 - q, lam_q]
     q_new = jnp.where(in_q | ~in_other, q, 1 - q).astype(jnp.int32)
     return q_new, lam_new
 
@@ -52,11 +61,13 @@ class HybridController:
     pi1: Policy
     sets: Sets
     name: str = "hybrid"
+    jump: str = "eq11"  # JUMP_MAPS
 
     def _jump(self, logic, position, t, layout, setpoint):
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
         keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic["key"])
-        q, lam = jax.vmap(jump_map)(members, logic["q"], logic["lambda"], keys[:, 0])
+        q, lam = jax.vmap(lambda m, q, l, k: jump_map(m, q, l, k, self.jump))(
+            members, logic["q"], logic["lambda"], keys[:, 0])
         return {"q": q, "lambda": lam, "key": keys[:, 1],
                 "q_switches": logic["q_switches"] + (q != logic["q"]),
                 "lambda_switches": logic["lambda_switches"] + (lam != logic["lambda"])}
@@ -82,4 +93,4 @@ class HybridController:
                 "final_q": logic["q"], "final_lambda": logic["lambda"]}
 
 
-jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets"], meta_fields=["name"])
+jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets"], meta_fields=["name", "jump"])

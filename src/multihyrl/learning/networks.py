@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -103,20 +102,12 @@ def init_params(key, cfg: NetworkConfig = NetworkConfig()) -> Params:
     return params
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(3,))
 def conv2d_batch_last(image, weight, bias, stride: int):
     """Valid 2-D convolution (cross-correlation, PyTorch semantics) of (H, W, B) images.
 
     weight (C, 1, k, k), bias (C,) -> (C, H', W', B) with H' = (H - k) // stride + 1.
-    Forward: k*k shifted multiply-adds along the contiguous batch axis. Backward (a custom
-    VJP, same mathematics as autodiff): the weight gradient is the correlation of the images
-    with the output cotangent, dilated by the stride (`_conv_weight_grad`), and the images
-    (observations, never trained) get no cotangent.
+    Written as k*k shifted multiply-adds along the contiguous batch axis.
     """
-    return _conv_forward(image, weight, bias, stride)
-
-
-def _conv_forward(image, weight, bias, stride: int):
     channels, _, k, _ = weight.shape
     out = (image.shape[0] - k) // stride + 1
     span = stride * (out - 1) + 1
@@ -127,29 +118,6 @@ def _conv_forward(image, weight, bias, stride: int):
             term = weight[:, 0, kh, kw][:, None, None, None] * window[None]
             acc = term if acc is None else acc + term
     return acc + bias[:, None, None, None]
-
-
-def _conv_weight_grad(image, cotangent, k: int, stride: int):
-    """dL/dW[c, 0, kh, kw] = sum_{i, j, b} g[c, i, j, b] image[kh + s i, kw + s j, b], computed as
-    one `lax.conv` (batch axis as the contracted feature axis, kernel dilation = stride): on CPU
-    this is several times faster than the 2 k^2 reductions autodiff emits for the forward above."""
-    lhs = image[None]  # (1, H, W, B): NHWC with the batch as input features
-    rhs = jnp.transpose(cotangent, (1, 2, 3, 0))  # (H', W', B, C): HWIO
-    out = jax.lax.conv_general_dilated(lhs, rhs, (1, 1), "VALID", rhs_dilation=(stride, stride),
-                                       dimension_numbers=("NHWC", "HWIO", "NHWC"))  # (1, k, k, C)
-    return jnp.transpose(out[0], (2, 0, 1))[:, None].reshape(cotangent.shape[0], 1, k, k)
-
-
-def _conv_fwd(image, weight, bias, stride):
-    return _conv_forward(image, weight, bias, stride), (image, weight.shape[-1])
-
-
-def _conv_bwd(stride, residuals, cotangent):
-    image, k = residuals
-    return None, _conv_weight_grad(image, cotangent, k, stride), cotangent.sum(axis=(1, 2, 3))
-
-
-conv2d_batch_last.defvjp(_conv_fwd, _conv_bwd)
 
 
 def max_pool_batch_last(x, size: int):
