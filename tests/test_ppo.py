@@ -126,3 +126,4 @@ def test_train_cli_resume_is_bit_exact(tmp_path):
     for k in a:
         np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
     assert (split / "curve.png").exists() and len((split / "curve.csv").read_text().splitlines()) == 5
+    assert [line.split(",")[0] for line in (split / "curve.csv").read_text().splitlines()[1:]] == ["1", "2", "3", "4"]

@@ -39,7 +39,8 @@ def read_curve(path: Path) -> list[dict]:
     if not path.exists():
         return []
     with open(path) as f:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [{k: int(float(v)) if k in ("update", "steps") else float(v) for k, v in row.items()}
+                for row in csv.DictReader(f)]
 
 
 def plot_curve(rows: list[dict], out: Path, title: str) -> None:
