@@ -176,7 +176,9 @@ def cmd_train_hybrid(args) -> None:
     from .learning.train import run_training
 
     cfg = _ppo_config(args)
-    init_params, init_info = load_agent(agent_path(args.init))
+    # --init none: orthogonal init from --seed; the authors' released pi_q are uncorrelated
+    # with their released normal agent (README "Conventions"), footnote 8 makes init optional
+    init_params, init_info = (None, {}) if args.init == "none" else load_agent(agent_path(args.init))
     sets = load(args.sets)
     sets_file = Path(args.sets).with_suffix(".json") if args.sets else ROOT / "sets" / "sets.json"
     task = set_task(sets, args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
@@ -373,7 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = tsub.add_parser("hybrid", help="pi_0 / pi_1 of Sec. 4.4, restricted to M^ext_q, from the normal agent")
     p.add_argument("--mode", type=int, choices=[0, 1], required=True, help="q: 0 = M^ext_0 (clockwise), 1 = M^ext_1")
-    p.add_argument("--init", default="normal", help="agent to start from (footnote 8)")
+    p.add_argument("--init", default="normal",
+                   help="agent to start from (footnote 8), or 'none' for a fresh orthogonal init")
     p.add_argument("--sets", default=None, metavar="FILE", help="default: the shipped sets")
     p.add_argument("--critical-start-fraction", type=_fraction, default=0.0, metavar="F",
                    help="fraction of starts drawn near the critical points (default 0: uniform on M^ext_q, DESIGN.md §6)")

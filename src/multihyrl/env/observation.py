@@ -49,12 +49,12 @@ def obstacles_in_body_frame(layout: Layout, position, heading, t=0.0):
     return dx, dy, radii
 
 
-def _inside_terms(layout: Layout, position, heading, t, config: EnvConfig):
+def image_terms(layout: Layout, position, heading, t=0.0, config: EnvConfig = PAPER):
     """Per visible obstacle k: row_room[k] = r_k^2 - (y_i - dy_k)^2 and col_sq[k] = (x_j - dx_k)^2.
 
     A pixel (i, j) is inside obstacle k when col_sq[k][j] < row_room[k][i] (strict), so the
     per-pixel test of Sec. 3.1's image separates into a row term and a column term.
-    Shapes (k, ..., n_res).
+    Shapes (k, ..., n_res): 2 k n_res floats describe a whole image.
     """
     dx, dy, radii = obstacles_in_body_frame(layout, position, heading, t)
     grid = jnp.asarray(config.pixel_coordinates, jnp.float32)
@@ -70,7 +70,7 @@ def render_image(layout: Layout, position, heading, t=0.0, config: EnvConfig = P
     (column 0 = behind, last column = ahead). A pixel is 1 when its point lies strictly inside
     an obstacle; only the `max_visible` nearest obstacles can be, and only they are tested.
     """
-    row_room, col_sq = _inside_terms(layout, position, heading, t, config)
+    row_room, col_sq = image_terms(layout, position, heading, t, config)
     inside = col_sq[..., None, :] < row_room[..., :, None]  # (k, ..., rows, cols)
     return jnp.any(inside, axis=0).astype(jnp.uint8) if inside.shape[0] > 1 else inside[0].astype(jnp.uint8)
 
@@ -81,7 +81,16 @@ def render_image_batch_last(layout: Layout, position, heading, t=0.0, config: En
     The network's convolution runs along a contiguous batch axis (learning.networks); rendering
     straight into that layout avoids a transpose that XLA may turn into a strided layout.
     """
-    row_room, col_sq = _inside_terms(layout, position, heading, t, config)  # (k, B, n)
+    return image_from_terms_batch_last(*image_terms(layout, position, heading, t, config))
+
+
+def image_from_terms_batch_last(row_room, col_sq):
+    """Images (n_res, n_res, B) float32 0/1 from `image_terms` of a batch, shapes (k, B, n_res).
+
+    Where many images are rendered at once, materialise the terms first (e.g. compute them
+    outside a loop): fused into this per-pixel compare, XLA recomputes the trigonometry of
+    `image_terms` for every pixel, which made PPO's per-epoch rendering ~5x slower.
+    """
     inside = jnp.moveaxis(col_sq, -1, -2)[:, None, :, :] < jnp.moveaxis(row_room, -1, -2)[:, :, None, :]
     return jnp.any(inside, axis=0).astype(jnp.float32)
 

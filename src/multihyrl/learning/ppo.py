@@ -135,11 +135,13 @@ class Task:
                    initial_state=lambda key: E.initial_state(key, params, env),
                    transition=lambda s, a: E.transition(s, a, params, env))
 
+    def image_terms(self, state: E.EnvState):
+        """The separable row / column terms of the images of a batch of states (`env.image_terms`)."""
+        return E.image_terms(self.params.layout, state.position, state.heading, state.step * self.env.dt, self.env)
+
     def images_batch_last(self, state: E.EnvState):
         """Images of a batch of states, laid out (H, W, B), uint8 0/1."""
-        t = state.step * self.env.dt
-        image = E.render_image_batch_last(self.params.layout, state.position, state.heading, t, self.env)
-        return image.astype(jnp.uint8)
+        return E.image_from_terms_batch_last(*self.image_terms(state)).astype(jnp.uint8)
 
     def vectors(self, state: E.EnvState):
         return E.error_vector(self.params.setpoint, state.position, state.heading)
@@ -261,14 +263,19 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
             updates, opt_state = optimizer.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), stats
 
+        # The images' row / column terms (2 k n_res floats per state), computed once per update
+        # outside the epoch loop so they are materialised: fused into the per-pixel compare,
+        # XLA recomputes their trigonometry for every pixel (~5x slower rendering).
+        row_room, col_sq = task.image_terms(data["state"])  # (k, N, n_res) each
+
         def epoch(carry, key):
             perm = jax.random.permutation(key, cfg.rollout_size)
             idx = perm[: cfg.n_minibatches * cfg.minibatch_size].reshape(cfg.n_minibatches, cfg.minibatch_size)
             # Render every minibatch's images up front, batch-last: computed inside the
             # minibatch loop, XLA fuses the renderer into each of the convolution's shifted
             # reads (forward and backward) and the update runs ~4x slower.
-            images = jax.vmap(task.images_batch_last)(jax.tree_util.tree_map(lambda x: x[idx], data["state"]))
-            return jax.lax.scan(minibatch_step, carry, (idx, images))
+            images = jax.vmap(lambda i: E.image_from_terms_batch_last(row_room[:, i], col_sq[:, i]))(idx)
+            return jax.lax.scan(minibatch_step, carry, (idx, images.astype(jnp.uint8)))
 
         key, k_epochs = jax.random.split(runner.key)
         (params, opt_state), stats = jax.lax.scan(epoch, (runner.params, runner.opt_state),
