@@ -45,6 +45,29 @@ def test_image_matches_brute_force(name):
     assert lit > 0
 
 
+@pytest.mark.parametrize("name", ["paper-8", "canonical"])
+def test_batch_last_images_from_terms_equal_render_image(name):
+    """The batch-last renderer (simulation, critical points, PPO) and PPO's per-epoch path,
+    a gather of precomputed `image_terms` then the compare, draw exactly `render_image`'s images."""
+    import jax.numpy as jnp
+
+    from multihyrl.env import image_from_terms_batch_last, image_terms, render_image_batch_last
+
+    layout = layouts.load(name)
+    rng = np.random.default_rng(2)
+    centres = np.asarray(layout.centres)
+    p = (centres[rng.integers(0, len(centres), 200)] + rng.uniform(-1.8, 1.8, size=(200, 2))).astype(np.float32)
+    theta = rng.uniform(-np.pi, np.pi, 200).astype(np.float32)
+    ref = np.asarray(render_image(layout, p, theta))
+    assert ref.sum() > 0
+    batch_last = np.asarray(render_image_batch_last(layout, p, theta))
+    np.testing.assert_array_equal(np.moveaxis(batch_last, -1, 0), ref)
+    row_room, col_sq = image_terms(layout, p, theta)  # (k, 200, 64)
+    idx = jnp.asarray(rng.permutation(200)[:64])
+    gathered = np.asarray(image_from_terms_batch_last(row_room[:, idx], col_sq[:, idx]))
+    np.testing.assert_array_equal(np.moveaxis(gathered, -1, 0), ref[np.asarray(idx)])
+
+
 def test_two_obstacles_in_view_are_both_drawn():
     layout = layouts.load("paper-8")  # (2.1, 2.1) and (4.5, 0) are 3.19 apart: both fit in one image
     assert layout.max_visible == 2

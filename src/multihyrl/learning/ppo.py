@@ -11,7 +11,8 @@ authors' env (DESIGN.md §2).
 
 Observations are a function of the env state (gymnax): a `Transition` stores the state and
 the update re-renders the image, batch-last, from it. That is exact (the same function
-produced the rollout's observation) and cheaper than storing and gathering 4 KB per step.
+produced the rollout's observation) and cheaper than storing and gathering 4 KB per step:
+the images' row / column terms are computed once per update, each epoch's images from them.
 """
 
 from __future__ import annotations
