@@ -78,3 +78,22 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args[:-1] + ["1.5"])
     assert exc.value.code == 2
+
+
+def test_train_hybrid_from_scratch(tmp_path):
+    """`--init none`: a fresh orthogonal init from --seed, recorded as such; not the normal agent."""
+    import json
+
+    from multihyrl.artifacts import agent_path
+    from multihyrl.cli import main
+    from multihyrl.learning.checkpoint import load_agent
+
+    out = tmp_path / "pi0"
+    assert main(["train", "hybrid", "--mode", "0", "--init", "none", "--seed", "3", "--steps", "128", "--out", str(out),
+                 "--set", "n_envs=1", "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress"]) == 0
+    info = json.loads((out / "agent.json").read_text())
+    assert info["init_from"] == "none" and info["init_sha256"] is None
+    ours, _ = load_agent(out / "agent.npz")
+    normal, _ = load_agent(agent_path("normal"))
+    a, b = (np.ravel(x["mlp_extractor.policy_net.0.weight"]) for x in (ours, normal))
+    assert abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)) < 0.2  # unrelated to the normal agent
