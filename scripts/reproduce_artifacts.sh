@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Rebuild every shipped artefact from scratch, in order, exactly as they were made
-# (docs/ARTIFACTS.md). About 2.5 hours on a 2-core CPU; run it in the background:
+# (docs/ARTIFACTS.md). About 1.5 hours on a 2-core CPU; run it in the background:
 #   nohup scripts/reproduce_artifacts.sh runs/repro > runs/repro.log 2>&1 &
 # Each training step is resumable: re-running the script continues where it stopped.
 set -euo pipefail
 OUT=${1:-runs/repro}
-HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # stage 1; stage 2 runs twice as long
+HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # pi_1 stage 1; its stage 2 runs 2x, pi_0 3x as long
 mkdir -p "$OUT"
 resume() { [ -f "$1/checkpoint/run.json" ] && echo --resume || true; }
 
@@ -15,13 +15,15 @@ multihyrl check normal --agent "$OUT/normal/agent.npz" --episodes 300 --json "$O
 # 2. its critical points (Algorithm 1, seed 0) and the extended sets (Sec. 4.3)
 multihyrl critical-points --agent "$OUT/normal/agent.npz" --seed 0 --out "$OUT/sets/critical_points.npz" --no-progress
 multihyrl partition --critical "$OUT/sets/critical_points.npz" --out "$OUT/sets/sets.npz"
-# 3. pi_0 and pi_1 (Sec. 4.4), from the normal agent
-for q in 0 1; do
-  [ -f "$OUT/pi$q/agent.npz" ] || multihyrl train hybrid --mode $q --steps "$HYBRID_STEPS" --seed 0 \
-      --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi$q" --no-progress $(resume "$OUT/pi$q")
-  # stage 2: 2M steps (shipped: run to 1M, then extended to 2M with --resume: the same computation).
-  # The shipped pi_q were trained on the earlier sets (docs/ARTIFACTS.md); this trains on the current ones.
-  [ -f "$OUT/pi${q}b/agent.npz" ] || multihyrl train hybrid --mode $q --steps $((2 * HYBRID_STEPS)) --seed 1 \
-      --init "$OUT/pi$q/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi${q}b" --no-progress $(resume "$OUT/pi${q}b")
-done
-echo "done: ship $OUT/normal, $OUT/pi0b, $OUT/pi1b (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"
+# 3. pi_0 (Sec. 4.4): a fresh init, 3M steps (shipped: run to 1M, then extended to 2M and 3M
+#    with --resume: the same computation)
+[ -f "$OUT/pi0/agent.npz" ] || multihyrl train hybrid --mode 0 --init none --steps $((3 * HYBRID_STEPS)) --seed 0 \
+    --sets "$OUT/sets/sets.npz" --out "$OUT/pi0" --no-progress $(resume "$OUT/pi0")
+# 4. pi_1 (Sec. 4.4): from the normal agent, 1M steps, then stage 2: 2M steps (shipped: run to
+#    1M, then extended to 2M with --resume). The shipped pi_1 was trained on the earlier sets
+#    (docs/ARTIFACTS.md); this trains on the current ones.
+[ -f "$OUT/pi1/agent.npz" ] || multihyrl train hybrid --mode 1 --steps "$HYBRID_STEPS" --seed 0 \
+    --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1" --no-progress $(resume "$OUT/pi1")
+[ -f "$OUT/pi1b/agent.npz" ] || multihyrl train hybrid --mode 1 --steps $((2 * HYBRID_STEPS)) --seed 1 \
+    --init "$OUT/pi1/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1b" --no-progress $(resume "$OUT/pi1b")
+echo "done: ship $OUT/normal, $OUT/pi0, $OUT/pi1b (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"
