@@ -53,6 +53,38 @@ def test_hybrid_agent_spec(tmp_path):
     assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid:pi0=nope", "--ics", "circle:7:4"]) == 2
 
 
+def test_select_ranks_pairs_by_their_failures(tmp_path):
+    """`multihyrl select`: every (pi_0, pi_1) pair, its failures the same as `evaluate` gives the
+    corresponding `hybrid:pi0=...,pi1=...` agent, rows sorted best first."""
+    from multihyrl.experiments import make_controller, select_hybrid
+    from multihyrl.sim import SquareWave, evaluate, parse_ics
+    from multihyrl.layouts import load
+
+    noise = [(0.2, 0.0), (0.0, 0.3)]
+    rows = select_hybrid(["authors-pi0", "pi0"], ["authors-pi1", "pi1"], ["paper-4"], noise, ics="circle:7:6",
+                         progress=False)
+    assert len(rows) == 4 and {(r["pi0"], r["pi1"]) for r in rows} == {(a, b) for a in ("authors-pi0", "pi0")
+                                                                         for b in ("authors-pi1", "pi1")}
+    assert [(r["failures"], r["collision"]) for r in rows] == sorted((r["failures"], r["collision"]) for r in rows)
+    layout = load("paper-4")
+    for r in rows:
+        ev = evaluate(make_controller(f"hybrid:pi0={r['pi0']},pi1={r['pi1']}"), layout,
+                      [SquareWave(*e) for e in noise], parse_ics("circle:7:6", layout.setpoint))
+        outcome = ev.raw["outcome"]
+        assert r["failures"] == r["failures:paper-4"] == r["stuck"] + r["collision"] + r["out_of_bounds"]
+        assert r["failures"] == sum(sum(ev.counts(i)[k] for k in ("stuck", "collision", "out_of_bounds"))
+                                    for i in range(len(noise))) <= outcome.size
+    out = tmp_path / "sel.json"
+    assert main(["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0.2,0", "--ics",
+                 "circle:7:4", "--json", str(out), "--no-progress"]) == 0
+    assert json.loads(out.read_text())["rows"][0]["pi0"] == "pi0"
+    from multihyrl.experiments import expand_layouts
+
+    val, hold = expand_layouts(["validation"]), expand_layouts(["holdout"])
+    assert len(val) == len(hold) == 6 and not set(val) & set(hold) and expand_layouts(["paper-8"]) == ["paper-8"]
+    assert main(["select", "--pi0", "nope", "--pi1", "pi1", "--layout", "paper-4", "--no-progress"]) == 2
+
+
 def test_critical_points_cli(tmp_path):
     out = tmp_path / "cp.npz"
     assert main(["critical-points", "--agent", "authors-normal", "--iterations", "2", "--out", str(out),

@@ -68,13 +68,22 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     from multihyrl.cli import main
 
     out = tmp_path / "pi1"
-    args = ["train", "hybrid", "--mode", "1", "--steps", "256", "--out", str(out), "--set", "n_envs=2",
-            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--critical-start-fraction", "0.5"]
+    args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
+            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
+            "--critical-start-fraction", "0.5"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
+    # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
+    from multihyrl.learning.checkpoint import load_agent
+
+    assert sorted(p.name for p in (out / "snapshots").glob("*.npz")) == ["agent-u00001.npz", "agent-u00002.npz"]
+    final, snap = load_agent(out / "agent.npz")[0], load_agent(out / "snapshots" / "agent-u00002.npz")[0]
+    first = load_agent(out / "snapshots" / "agent-u00001.npz")[0]
+    assert all(np.array_equal(final[k], snap[k]) for k in final)
+    assert not all(np.array_equal(final[k], first[k]) for k in final)
     shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
-    assert info["init_from"] == "normal" and info["steps"] == 256
+    assert info["init_from"] == "normal" and info["steps"] == 512
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args[:-1] + ["1.5"])
     assert exc.value.code == 2

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from multihyrl import layouts
+from multihyrl.errors import MultiHyRLError
 from multihyrl.env import integrate
 from multihyrl.sim import (ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate, parse_ics,
                            square_wave_sign)
@@ -132,3 +133,20 @@ def test_initial_conditions():
     np.testing.assert_allclose(ics[25, :2], [0.0, 7.0], atol=1e-5)
     np.testing.assert_allclose(ics[25, 2], -np.pi / 2, atol=1e-5)
     assert parse_ics("grid:-1:1:-1:1:3", (0.0, 0.0)).shape == (9, 3)
+
+
+def test_circle_phase_gives_starts_off_the_paper_ones():
+    """circle:R:N:PHASE: angles 2 pi (k + PHASE) / N; phase 0 is the paper's set, 300 starts at
+    phase 0.5 all lie between the paper's (for validation on the paper's layouts)."""
+    from multihyrl.sim.ics import parse
+
+    paper = parse("paper", (0.0, 0.0))
+    np.testing.assert_array_equal(parse("circle:7:100:0", (0.0, 0.0)), paper)
+    off = parse("circle:7:300:0.5", (0.0, 0.0))
+    assert off.shape == (300, 3)
+    np.testing.assert_allclose(np.linalg.norm(off[:, :2], axis=1), 7.0, rtol=1e-6)
+    gap = np.min(np.linalg.norm(off[:, None, :2] - paper[None, :, :2], axis=-1))
+    np.testing.assert_allclose(gap, 2 * 7.0 * np.sin(np.pi / 600), rtol=1e-4)  # half a 1.2 degree step
+    for bad in ("circle:7:100:0.5:1", "circle:7:0", "circle:7:x"):
+        with pytest.raises(MultiHyRLError):
+            parse(bad, (0.0, 0.0))

@@ -153,6 +153,8 @@ def _ppo_config(args):
     if args.steps is not None:
         changes["total_steps"] = args.steps
     cfg = cfg.replace(**changes)
+    if args.checkpoint_every <= 0 or args.snapshot_every < 0:
+        raise MultiHyRLError("--checkpoint-every must be > 0 and --snapshot-every >= 0")
     if cfg.total_steps <= 0 or cfg.rollout_size % cfg.minibatch_size:
         raise MultiHyRLError("total_steps must be > 0 and n_envs * n_steps a multiple of minibatch_size")
     return cfg
@@ -164,6 +166,7 @@ def cmd_train_normal(args) -> None:
     cfg = _ppo_config(args)
     command = _command_line()
     path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                        snapshot_every=args.snapshot_every,
                         name="normal", command=command, progress=not args.no_progress)
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
 
@@ -184,6 +187,7 @@ def cmd_train_hybrid(args) -> None:
     task = set_task(sets, args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
     command = _command_line()
     path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                        snapshot_every=args.snapshot_every,
                         task=task, init_from=init_params, name=f"pi{args.mode}", command=command,
                         progress=not args.no_progress,
                         extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
@@ -270,6 +274,25 @@ def cmd_experiment(args) -> None:
           f"{result['table']}, {result['csv']}")
 
 
+def cmd_select(args) -> None:
+    from .experiments import select_hybrid
+
+    noise = [_floats(n, 2, "--noise") for n in args.noise] if args.noise else None
+    rows = select_hybrid(args.pi0, args.pi1, args.layout, **({"noise": noise} if noise else {}), ics=args.ics,
+                         seed=args.seed, sets=args.sets, progress=not args.no_progress)
+    fields = list(rows[0])
+    print("| " + " | ".join(fields) + " |\n|" + "---|" * len(fields))
+    for r in rows:
+        print("| " + " | ".join(str(r[k]) for k in fields) + " |")
+    print(f"best: pi0={rows[0]['pi0']} pi1={rows[0]['pi1']} ({rows[0]['failures']} failures)")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"command": _command_line(), "layouts": args.layout, "ics": args.ics,
+                                               "seed": args.seed, "noise": noise, "sets": args.sets or "shipped",
+                                               "rows": rows}, indent=1) + "\n")
+        print(f"wrote {args.json}")
+
+
 def cmd_bench_train(args) -> None:
     from .bench import bench_train
 
@@ -335,6 +358,8 @@ def _training_arguments(p, default_out: str | None) -> None:
     p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override one PPO field (repeatable)")
     p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
+    p.add_argument("--snapshot-every", type=int, default=0, metavar="UPDATES",
+                   help="also keep the agent every UPDATES updates under DIR/snapshots/ (0: never)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one log line per update)")
 
 
@@ -397,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", default="normal", help="shipped agent name or agent file")
     p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI",
                    help="square-wave noise of eq. 15 (repeatable; default: the paper's four settings)")
-    p.add_argument("--ics", default="paper", help="paper | circle:R:N | grid:XMIN:XMAX:YMIN:YMAX:N | FILE")
+    p.add_argument("--ics", default="paper", help="paper | circle:R:N[:PHASE] | grid:XMIN:XMAX:YMIN:YMAX:N | FILE")
     p.add_argument("--setpoint", metavar="X,Y")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--substeps", type=int, default=10, help="event-detection chords per 50 ms hold")
@@ -420,6 +445,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out", metavar="DIR")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("select", help="choose (pi_0, pi_1) among candidates on validation layouts")
+    p.add_argument("--pi0", nargs="+", required=True, metavar="AGENT", help="pi_0 candidates (names or files)")
+    p.add_argument("--pi1", nargs="+", required=True, metavar="AGENT", help="pi_1 candidates")
+    p.add_argument("--layout", nargs="+", required=True, metavar="NAME|FILE",
+                   help="validation layouts (keep the reported figure's layouts out); 'validation' and "
+                        "'holdout' name the shipped random layouts")
+    p.add_argument("--ics", default="circle:7:100", help="paper | circle:R:N[:PHASE] | grid:... | FILE")
+    p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI", help="default: the paper's four settings")
+    p.add_argument("--sets", metavar="FILE", help="default: the shipped sets ('authors': theirs)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_select)
 
     p = sub.add_parser("critical-points", help="Algorithm 1: critical points of an agent (canonical setting)")
     p.add_argument("--agent", default="normal")

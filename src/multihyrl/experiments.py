@@ -114,3 +114,57 @@ def fig3(out: str | Path, agent: str = "normal", seed: int = 0) -> dict:
 def fig6(out: str | Path, agents: tuple[str, ...] = ("normal",), seed: int = 0) -> dict:
     """Fig. 6: `paper-8` and `paper-10` under the four noise settings of Sec. 5."""
     return run_grid(list(agents), ["paper-8", "paper-10"], PAPER_NOISE, seed=seed, out=out, stem="fig6")
+
+
+def _failures(ev: Evaluation) -> dict[str, int]:
+    """Episodes of `ev` that are neither reached nor settled, by outcome (DESIGN.md §7)."""
+    c = {k: sum(ev.counts(i)[k] for i in range(len(ev.attacks))) for k in ("stuck", "collision", "out_of_bounds")}
+    return {"failures": sum(c.values()), **c}
+
+
+LAYOUT_GROUPS = ("validation", "holdout")  # shipped random layouts, artifacts/layouts/README.md
+
+
+def expand_layouts(names: list[str]) -> list[str]:
+    """Layout names or files, with `validation` / `holdout` standing for the shipped groups."""
+    out = []
+    for name in names:
+        out += [str(p) for p in sorted((ROOT / "layouts" / name).glob("*.json"))] if name in LAYOUT_GROUPS else [name]
+    return out
+
+
+def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noise=PAPER_NOISE, *,
+                  ics: str = "circle:7:100", seed: int = 0, sets: str | None = None, progress: bool = True) -> list[dict]:
+    """Model selection of (pi_0, pi_1) on *validation* layouts: every pair under the hybrid
+    supervisor (Sec. 4.5), every layout x noise setting; rows sorted best first (fewest failures,
+    then fewest collisions). Keep the layouts of the reported figure out of `layout_names`, or
+    the figure's numbers are biased by the selection. `validation` and `holdout` name the shipped
+    random layouts (artifacts/layouts/): choose on the first, report on the second.
+
+    Policies are renamed to one fixed name so that each layout compiles once for all pairs."""
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from .hybrid.sets import load
+    from .hybrid.supervisor import HybridController
+
+    if not pi0s or not pi1s or not layout_names:
+        raise MultiHyRLError("select needs at least one pi_0, one pi_1 and one layout")
+    the_sets = load(ROOT / "authors" / "sets.npz" if sets == "authors" else sets)
+    policies = {a: replace(load_policy(a), name="candidate") for a in dict.fromkeys(pi0s + pi1s)}
+    cases = [(layouts.load(n), Path(n).stem if n.endswith(".json") else n) for n in expand_layouts(layout_names)]
+    attacks = [SquareWave(*e) for e in noise]
+    rows = []
+    pairs = [(a, b) for a in pi0s for b in pi1s]
+    for a, b in tqdm(pairs, desc="select", unit="pair", disable=not progress):
+        controller = HybridController(policies[a], policies[b], the_sets, name="candidate")
+        row = {"pi0": a, "pi1": b, "failures": 0, "stuck": 0, "collision": 0, "out_of_bounds": 0}
+        for layout, name in cases:
+            ev = evaluate(controller, layout, attacks, parse_ics(ics, layout.setpoint), seed=seed, agent="candidate")
+            f = _failures(ev)
+            row[f"failures:{name}"] = f["failures"]
+            for k in ("failures", "stuck", "collision", "out_of_bounds"):
+                row[k] += f[k]
+        rows.append(row)
+    return sorted(rows, key=lambda r: (r["failures"], r["collision"]))

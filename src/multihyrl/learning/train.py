@@ -5,6 +5,8 @@ Output folder layout:
     curve.csv, curve.png      one row per PPO update (steps, return, reached fraction, losses, ...)
     checkpoint/run.{npz,json} the whole training state, written every `checkpoint_every`
                               updates and on Ctrl-C; `--resume` continues from it bit-for-bit
+    snapshots/agent-uNNNNN.npz the agent after update NNNNN, every `snapshot_every` updates
+                              (0: none); candidates for model selection (`multihyrl select`)
 """
 
 from __future__ import annotations
@@ -67,8 +69,8 @@ def plot_curve(rows: list[dict], out: Path, title: str) -> None:
 
 
 def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
-                 task: Task | None = None, init_from=None, name: str = "normal", command: str = "",
-                 progress: bool = True, extra_meta: dict | None = None) -> Path:
+                 snapshot_every: int = 0, task: Task | None = None, init_from=None, name: str = "normal",
+                 command: str = "", progress: bool = True, extra_meta: dict | None = None) -> Path:
     """Train with PPO, writing the output folder described in the module docstring."""
     from tqdm import tqdm
 
@@ -100,6 +102,11 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
     start = int(runner.update)
     wall0 = rows[-1]["wall_s"] if rows else 0.0
 
+    def meta() -> dict:
+        return {"name": name, "seed": seed, "steps": int(runner.update) * cfg.rollout_size,
+                "updates": int(runner.update), "ppo_config": run_meta["config"], "command": command,
+                **(extra_meta or {})}
+
     def checkpoint() -> None:
         save_run(ckpt, runner, **run_meta, update=int(runner.update))
         _write_curve(out / "curve.csv", rows)
@@ -124,6 +131,9 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
                 print(f"update {u + 1}/{cfg.n_updates} steps {(u + 1) * cfg.rollout_size} "
                       f"sps {cfg.rollout_size / dt:.0f} return {metrics['mean_return']:.2f} "
                       f"reached {metrics['reached_fraction']:.3f} touched {metrics['touched_fraction']:.3f}", flush=True)
+            if snapshot_every and (u + 1) % snapshot_every == 0:
+                save_agent(out / "snapshots" / f"agent-u{u + 1:05d}.npz", runner.params, cfg.network,
+                           **meta(), snapshot_of=str(out))
             if (u + 1) % checkpoint_every == 0:
                 checkpoint()
     except KeyboardInterrupt:
@@ -133,6 +143,4 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
         raise
     bar.close()
     checkpoint()
-    meta = {"name": name, "seed": seed, "steps": int(runner.update) * cfg.rollout_size, "updates": int(runner.update),
-            "ppo_config": run_meta["config"], "command": command, **(extra_meta or {})}
-    return save_agent(out / "agent.npz", runner.params, cfg.network, **meta)
+    return save_agent(out / "agent.npz", runner.params, cfg.network, **meta())

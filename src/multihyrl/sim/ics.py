@@ -21,8 +21,11 @@ def towards(setpoint, xy: np.ndarray) -> np.ndarray:
     return np.arctan2(d[:, 1], d[:, 0])
 
 
-def circle(setpoint, radius: float = 7.0, count: int = 100) -> np.ndarray:
-    angles = 2 * np.pi * np.arange(count) / count
+def circle(setpoint, radius: float = 7.0, count: int = 100, phase: float = 0.0) -> np.ndarray:
+    """`count` starts on the circle about p*, at angles 2 pi (k + phase) / count, facing p*.
+    The paper's (Sec. 5) are radius 7, count 100, phase 0; e.g. count 300, phase 0.5 gives 300
+    starts none of which is one of the paper's (for validation on the paper's layouts)."""
+    angles = 2 * np.pi * (np.arange(count) + phase) / count
     xy = np.asarray(setpoint, np.float64) + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
     return np.column_stack([xy, towards(setpoint, xy)]).astype(np.float32)
 
@@ -54,16 +57,18 @@ def from_file(setpoint, path: str | Path) -> np.ndarray:
 
 
 def parse(spec: str, setpoint) -> np.ndarray:
-    """`paper`, `circle:R:N`, `grid:XMIN:XMAX:YMIN:YMAX:N` or a file path."""
+    """`paper`, `circle:R:N[:PHASE]`, `grid:XMIN:XMAX:YMIN:YMAX:N` or a file path."""
     try:
         if spec == "paper":
             return circle(setpoint, 7.0, 100)
         if spec.startswith("circle:"):
-            _, r, n = spec.split(":")
-            return circle(setpoint, float(r), int(n))
+            _, r, n, *phase = spec.split(":")
+            if len(phase) > 1 or int(n) < 1:
+                raise ValueError(spec)
+            return circle(setpoint, float(r), int(n), *map(float, phase))
         if spec.startswith("grid:"):
             _, x0, x1, y0, y1, n = spec.split(":")
             return grid(setpoint, float(x0), float(x1), float(y0), float(y1), int(n))
     except ValueError:
-        raise MultiHyRLError(f"--ics '{spec}': expected paper, circle:R:N or grid:XMIN:XMAX:YMIN:YMAX:N") from None
+        raise MultiHyRLError(f"--ics '{spec}': expected paper, circle:R:N[:PHASE] or grid:XMIN:XMAX:YMIN:YMAX:N") from None
     return from_file(setpoint, spec)
