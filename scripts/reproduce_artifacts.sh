@@ -5,7 +5,7 @@
 # Each training step is resumable: re-running the script continues where it stopped.
 set -euo pipefail
 OUT=${1:-runs/repro}
-HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # pi_1 stage 1; its stage 2 runs 2x, pi_0 3x as long
+HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # pi_1 stages 1 and 3; its stage 2 runs 2x, pi_0 3x as long
 mkdir -p "$OUT"
 resume() { [ -f "$1/checkpoint/run.json" ] && echo --resume || true; }
 
@@ -26,4 +26,9 @@ multihyrl partition --critical "$OUT/sets/critical_points.npz" --out "$OUT/sets/
     --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1" --no-progress $(resume "$OUT/pi1")
 [ -f "$OUT/pi1b/agent.npz" ] || multihyrl train hybrid --mode 1 --steps $((2 * HYBRID_STEPS)) --seed 1 \
     --init "$OUT/pi1/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1b" --no-progress $(resume "$OUT/pi1b")
-echo "done: ship $OUT/normal, $OUT/pi0, $OUT/pi1b (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"
+# 5. pi_1 stage 3: 1M more steps with seed 9 on the current sets, a snapshot every 4 updates; the
+#    shipped pi_1 is the snapshot after update 24, chosen among seeds 7-9 with `multihyrl select`
+#    on starts off Fig. 6's (src/multihyrl/artifacts/pi1/selection.md)
+[ -f "$OUT/pi1c/agent.npz" ] || multihyrl train hybrid --mode 1 --steps "$HYBRID_STEPS" --seed 9 \
+    --init "$OUT/pi1b/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1c" --snapshot-every 4 --no-progress $(resume "$OUT/pi1c")
+echo "done: ship $OUT/normal, $OUT/pi0, $OUT/pi1c/snapshots/agent-u00024.* (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"

@@ -58,7 +58,9 @@ def test_select_ranks_pairs_by_their_failures(tmp_path):
     corresponding `hybrid:pi0=...,pi1=...` agent, rows sorted best first."""
     from multihyrl.experiments import make_controller, select_hybrid
     from multihyrl.sim import SquareWave, evaluate, parse_ics
+    from multihyrl.artifacts import agent_path
     from multihyrl.layouts import load
+    from multihyrl.learning.checkpoint import read_sidecar
 
     noise = [(0.2, 0.0), (0.0, 0.3)]
     rows = select_hybrid(["authors-pi0", "pi0"], ["authors-pi1", "pi1"], ["paper-4"], noise, ics="circle:7:6",
@@ -77,7 +79,8 @@ def test_select_ranks_pairs_by_their_failures(tmp_path):
     out = tmp_path / "sel.json"
     assert main(["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0.2,0", "--ics",
                  "circle:7:4", "--json", str(out), "--no-progress"]) == 0
-    assert json.loads(out.read_text())["rows"][0]["pi0"] == "pi0"
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["pi0"] == "pi0" and row["pi1_sha256"] == read_sidecar(agent_path("pi1"))["params_sha256"]
     from multihyrl.experiments import expand_layouts
 
     val, hold = expand_layouts(["validation"]), expand_layouts(["holdout"])

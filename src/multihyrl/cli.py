@@ -280,7 +280,7 @@ def cmd_select(args) -> None:
     noise = [_floats(n, 2, "--noise") for n in args.noise] if args.noise else None
     rows = select_hybrid(args.pi0, args.pi1, args.layout, **({"noise": noise} if noise else {}), ics=args.ics,
                          seed=args.seed, sets=args.sets, progress=not args.no_progress)
-    fields = list(rows[0])
+    fields = [k for k in rows[0] if not k.endswith("_sha256")]  # the hashes go to --json only
     print("| " + " | ".join(fields) + " |\n|" + "---|" * len(fields))
     for r in rows:
         print("| " + " | ".join(str(r[k]) for k in fields) + " |")

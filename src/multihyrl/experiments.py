@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from . import layouts
-from .artifacts import ROOT, load_policy
+from .artifacts import ROOT, agent_path, load_policy
 from .errors import MultiHyRLError
 from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate,
                   parse_ics, plot_evaluations)
@@ -148,18 +148,21 @@ def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noi
 
     from .hybrid.sets import load
     from .hybrid.supervisor import HybridController
+    from .learning.checkpoint import read_sidecar
 
     if not pi0s or not pi1s or not layout_names:
         raise MultiHyRLError("select needs at least one pi_0, one pi_1 and one layout")
     the_sets = load(ROOT / "authors" / "sets.npz" if sets == "authors" else sets)
     policies = {a: replace(load_policy(a), name="candidate") for a in dict.fromkeys(pi0s + pi1s)}
+    sha = {a: read_sidecar(agent_path(a)).get("params_sha256") for a in policies}
     cases = [(layouts.load(n), Path(n).stem if n.endswith(".json") else n) for n in expand_layouts(layout_names)]
     attacks = [SquareWave(*e) for e in noise]
     rows = []
     pairs = [(a, b) for a in pi0s for b in pi1s]
     for a, b in tqdm(pairs, desc="select", unit="pair", disable=not progress):
         controller = HybridController(policies[a], policies[b], the_sets, name="candidate")
-        row = {"pi0": a, "pi1": b, "failures": 0, "stuck": 0, "collision": 0, "out_of_bounds": 0}
+        row = {"pi0": a, "pi1": b, "failures": 0, "stuck": 0, "collision": 0, "out_of_bounds": 0,
+               "pi0_sha256": sha[a], "pi1_sha256": sha[b]}
         for layout, name in cases:
             ev = evaluate(controller, layout, attacks, parse_ics(ics, layout.setpoint), seed=seed, agent="candidate")
             f = _failures(ev)
