@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Rebuild every shipped artefact from scratch, in order, exactly as they were made
-# (docs/ARTIFACTS.md). About 1.5 hours on a 2-core CPU; run it in the background:
+# (docs/ARTIFACTS.md). About 2.5 hours on a 2-core CPU; run it in the background:
 #   nohup scripts/reproduce_artifacts.sh runs/repro > runs/repro.log 2>&1 &
 # Each training step is resumable: re-running the script continues where it stopped.
 set -euo pipefail
 OUT=${1:-runs/repro}
-HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # pi_1 stages 1 and 3; its stage 2 runs 2x, pi_0 3x as long
+HYBRID_STEPS=${HYBRID_STEPS:-1000000}  # pi_0 runs 3x, pi_1 5x as long
 mkdir -p "$OUT"
 resume() { [ -f "$1/checkpoint/run.json" ] && echo --resume || true; }
 
@@ -19,16 +19,9 @@ multihyrl partition --critical "$OUT/sets/critical_points.npz" --out "$OUT/sets/
 #    with --resume: the same computation)
 [ -f "$OUT/pi0/agent.npz" ] || multihyrl train hybrid --mode 0 --init none --steps $((3 * HYBRID_STEPS)) --seed 0 \
     --sets "$OUT/sets/sets.npz" --out "$OUT/pi0" --no-progress $(resume "$OUT/pi0")
-# 4. pi_1 (Sec. 4.4): from the normal agent, 1M steps, then stage 2: 2M steps (shipped: run to
-#    1M, then extended to 2M with --resume). The shipped pi_1 was trained on the earlier sets
-#    (docs/ARTIFACTS.md); this trains on the current ones.
-[ -f "$OUT/pi1/agent.npz" ] || multihyrl train hybrid --mode 1 --steps "$HYBRID_STEPS" --seed 0 \
-    --init "$OUT/normal/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1" --no-progress $(resume "$OUT/pi1")
-[ -f "$OUT/pi1b/agent.npz" ] || multihyrl train hybrid --mode 1 --steps $((2 * HYBRID_STEPS)) --seed 1 \
-    --init "$OUT/pi1/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1b" --no-progress $(resume "$OUT/pi1b")
-# 5. pi_1 stage 3: 1M more steps with seed 9 on the current sets, a snapshot every 4 updates; the
-#    shipped pi_1 is the snapshot after update 24, chosen among seeds 7-9 with `multihyrl select`
+# 4. pi_1 (Sec. 4.4): a fresh init, PPO seed 1, 5M steps with a snapshot every 32 updates; the
+#    shipped pi_1 is the snapshot after update 256 (4,194,304 steps), chosen with `multihyrl select`
 #    on starts off Fig. 6's (src/multihyrl/artifacts/pi1/selection.md)
-[ -f "$OUT/pi1c/agent.npz" ] || multihyrl train hybrid --mode 1 --steps "$HYBRID_STEPS" --seed 9 \
-    --init "$OUT/pi1b/agent.npz" --sets "$OUT/sets/sets.npz" --out "$OUT/pi1c" --snapshot-every 4 --no-progress $(resume "$OUT/pi1c")
-echo "done: ship $OUT/normal, $OUT/pi0, $OUT/pi1c/snapshots/agent-u00024.* (agent.* and curve.*) and $OUT/sets/* under src/multihyrl/artifacts/"
+[ -f "$OUT/pi1/agent.npz" ] || multihyrl train hybrid --mode 1 --init none --steps $((5 * HYBRID_STEPS)) --seed 1 \
+    --sets "$OUT/sets/sets.npz" --out "$OUT/pi1" --snapshot-every 32 --no-progress $(resume "$OUT/pi1")
+echo "done: ship $OUT/normal, $OUT/pi0, $OUT/pi1/snapshots/agent-u00256.* (agent.*; curve.* up to update 256) and $OUT/sets/* under src/multihyrl/artifacts/"
