@@ -50,3 +50,14 @@ def test_bench_env_json(tmp_path):
     assert main(["bench", "env", "--batch-size", "32", "--steps", "10", "--repeats", "1", "--json", str(path)]) == 0
     data = json.loads(path.read_text())
     assert data["env_steps_per_s"] > 0 and data["batch_size"] == 32 and "versions" in data
+
+
+def test_compilation_cache_dir_resolution(tmp_path):
+    from multihyrl.cli import compilation_cache_dir
+
+    assert compilation_cache_dir({"XDG_CACHE_HOME": str(tmp_path)}) == str(tmp_path / "multihyrl" / "jax")
+    assert compilation_cache_dir({"MULTIHYRL_COMPILATION_CACHE": str(tmp_path / "c")}) == str(tmp_path / "c")
+    for off in ("off", "OFF", "0"):
+        assert compilation_cache_dir({"MULTIHYRL_COMPILATION_CACHE": off}) is None
+    # a JAX_COMPILATION_CACHE_DIR the user set is JAX's own business: the CLI leaves it alone
+    assert compilation_cache_dir({"JAX_COMPILATION_CACHE_DIR": str(tmp_path)}) is None

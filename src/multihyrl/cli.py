@@ -24,6 +24,36 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     return values
 
 
+CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
+
+
+def compilation_cache_dir(environ) -> str | None:
+    """Where the CLI keeps JAX's persistent compilation cache, or None for no cache.
+
+    `MULTIHYRL_COMPILATION_CACHE` names the folder (`off` disables it); a `JAX_COMPILATION_CACHE_DIR`
+    the user set already wins (JAX reads it itself); the default is `$XDG_CACHE_HOME/multihyrl/jax`
+    (`~/.cache/multihyrl/jax`). A cached program is the same XLA executable, so results do not change;
+    a rerun skips the compilation (about 12 of the 30 s of `experiment fig6`, docs/RESULTS.md).
+    """
+    choice = environ.get(CACHE_ENV, "").strip()
+    if choice.lower() in ("off", "0", "none", "false") or environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return None
+    if choice:
+        return str(Path(choice).expanduser())
+    base = environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return str(Path(base) / "multihyrl" / "jax")
+
+
+def _enable_compilation_cache() -> None:
+    import os
+
+    path = compilation_cache_dir(os.environ)
+    if path is not None:
+        import jax
+
+        jax.config.update("jax_compilation_cache_dir", path)
+
+
 def _command_line() -> str:
     """The command as typed, for artefact sidecars ('' when not run from the `multihyrl` script)."""
     return "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
@@ -514,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is cmd_experiment and not args.agent:
         args.agent = ["normal"]
+    _enable_compilation_cache()
     try:
         args.func(args)
     except MultiHyRLError as exc:
