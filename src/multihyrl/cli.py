@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -45,8 +46,6 @@ def compilation_cache_dir(environ) -> str | None:
 
 
 def _enable_compilation_cache() -> None:
-    import os
-
     path = compilation_cache_dir(os.environ)
     if path is not None:
         import jax
