@@ -6,10 +6,12 @@ import jax
 import numpy as np
 import pytest
 
+from conftest import assert_figure
 from multihyrl.artifacts import AGENTS, ROOT
 from multihyrl.cli import main
 from multihyrl.hybrid import partition as P
 from multihyrl.hybrid.sets import from_arrays
+from multihyrl.types import COUNTED, FAILURES
 
 
 def test_evaluate_cli(tmp_path, capsys):
@@ -22,7 +24,11 @@ def test_evaluate_cli(tmp_path, capsys):
     assert sum(s["counts"].values()) == 8 and len(s["episodes"]) == 8
     assert set(s["episodes"][0]) >= {"outcome", "start", "final_position", "final_distance", "time", "path_length",
                                      "min_clearance", "u_r_sign_changes"}
-    assert (tmp_path / "e.png").stat().st_size > 1000
+    for setting in doc["settings"]:  # the summary is the episodes', counted by outcome name
+        names = [e["outcome"] for e in setting["episodes"]]
+        assert setting["counts"] == {o.label: names.count(o.label) for o in COUNTED}
+        assert setting["success_rate"] == (names.count("reached") + names.count("settled")) / 8
+    assert_figure(tmp_path / "e.png", min_width=600)  # two panels side by side
 
 
 def test_evaluate_rejects_bad_input(tmp_path):
@@ -56,11 +62,11 @@ def test_hybrid_agent_spec(tmp_path):
 def test_select_ranks_pairs_by_their_failures(tmp_path):
     """`multihyrl select`: every (pi_0, pi_1) pair, its failures the same as `evaluate` gives the
     corresponding `hybrid:pi0=...,pi1=...` agent, rows sorted best first."""
-    from multihyrl.experiments import make_controller, select_hybrid
-    from multihyrl.sim import SquareWave, evaluate, parse_ics
     from multihyrl.artifacts import agent_path
+    from multihyrl.experiments import make_controller, select_hybrid
     from multihyrl.layouts import load
     from multihyrl.learning.checkpoint import read_sidecar
+    from multihyrl.sim import SquareWave, evaluate, parse_ics
 
     noise = [(0.2, 0.0), (0.0, 0.3)]
     rows = select_hybrid(["authors-pi0", "pi0"], ["authors-pi1", "pi1"], ["paper-4"], noise, ics="circle:7:6",
@@ -72,10 +78,10 @@ def test_select_ranks_pairs_by_their_failures(tmp_path):
     for r in rows:
         ev = evaluate(make_controller(f"hybrid:pi0={r['pi0']},pi1={r['pi1']}"), layout,
                       [SquareWave(*e) for e in noise], parse_ics("circle:7:6", layout.setpoint))
-        outcome = ev.raw["outcome"]
-        assert r["failures"] == r["failures:paper-4"] == r["stuck"] + r["collision"] + r["out_of_bounds"]
-        assert r["failures"] == sum(sum(ev.counts(i)[k] for k in ("stuck", "collision", "out_of_bounds"))
-                                    for i in range(len(noise))) <= outcome.size
+        failing = [o.label for o in FAILURES]
+        assert r["failures"] == r["failures:paper-4"] == sum(r[k] for k in failing)
+        assert r["failures"] == sum(sum(ev.counts(i)[k] for k in failing) for i in range(len(noise)))
+        assert r["failures"] == int(np.isin(ev.raw.outcome, list(FAILURES)).sum())
     out = tmp_path / "sel.json"
     assert main(["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0.2,0", "--ics",
                  "circle:7:4", "--json", str(out), "--no-progress"]) == 0
@@ -112,11 +118,14 @@ def test_partition_build_small():
 def test_check_normal_cli(tmp_path):
     out = tmp_path / "c.json"
     assert main(["check", "normal", "--episodes", "20", "--json", str(out)]) == 0
-    assert 0.0 <= json.loads(out.read_text())["reached"] <= 1.0
+    doc = json.loads(out.read_text())
+    # the shipped agent reaches p* from 99.3% of 300 starts; a broken env, policy or loop gets near 0
+    assert doc["episodes"] == 20 and doc["reached"] >= 0.95 and doc["touched_obstacle"] == 0.0
+    assert round(doc["reached"] * 20) == doc["reached"] * 20
 
 
 def test_arc_plot(tmp_path):
     out = tmp_path / "arc.png"
     assert main(["arc", "--layout", "paper-4", "--agent", "authors-hybrid", "--start=-7,0.3", "--out", str(out)]) == 0
-    assert out.stat().st_size > 1000
+    assert_figure(out)
     assert main(["arc", "--layout", "paper-4", "--agent", "authors-normal", "--start=-7,0", "--out", str(out)]) == 2

@@ -6,8 +6,7 @@ import numpy as np
 
 from multihyrl import layouts
 from multihyrl.config import EVAL, PAPER
-from multihyrl.env import (EnvParams, EnvState, Outcome, batch_step_autoreset, reset, sample_start, step,
-                           step_autoreset)
+from multihyrl.env import EnvParams, EnvState, StepEnd, batch_step_autoreset, reset, sample_start, step, step_autoreset
 
 CANON = EnvParams.of(layouts.load("canonical"))
 
@@ -42,20 +41,20 @@ def _state(x, y, theta, k=0):
 
 def test_reaching_terminates():
     s, _, r, term, trunc, info = step(_state(0.1, 0.0, np.pi), jnp.array([1.0, 0.0]), CANON)
-    assert bool(term) and not bool(trunc) and int(info["outcome"]) == Outcome.REACHED
+    assert bool(term) and not bool(trunc) and int(info["outcome"]) == StepEnd.REACHED
 
 
 def test_training_mode_does_not_stop_on_collision():
     s = _state(-2.55, 0.0, 0.0)  # driving into the obstacle at (-2, 0)
     s, _, r, term, trunc, info = step(s, jnp.array([1.0, 0.0]), CANON, PAPER)
-    assert bool(info["collision"]) and not bool(term) and int(info["outcome"]) == Outcome.RUNNING
+    assert bool(info["collision"]) and not bool(term) and int(info["outcome"]) == StepEnd.RUNNING
     s, _, r, term, trunc, info = step(_state(-2.55, 0.0, 0.0), jnp.array([1.0, 0.0]), CANON, EVAL)
-    assert bool(term) and int(info["outcome"]) == Outcome.COLLISION
+    assert bool(term) and int(info["outcome"]) == StepEnd.COLLISION
 
 
 def test_out_of_bounds_in_eval_mode():
     _, _, _, term, _, info = step(_state(9.99, 5.0, 0.0), jnp.array([1.0, 0.0]), CANON, EVAL)
-    assert bool(term) and int(info["outcome"]) == Outcome.OUT_OF_BOUNDS
+    assert bool(term) and int(info["outcome"]) == StepEnd.OUT_OF_BOUNDS
     _, _, _, term, _, info = step(_state(9.99, 5.0, 0.0), jnp.array([1.0, 0.0]), CANON, PAPER)
     assert not bool(term) and bool(info["out_of_bounds"])
 
@@ -63,7 +62,7 @@ def test_out_of_bounds_in_eval_mode():
 def test_horizon_truncates():
     s = _state(4.0, 4.0, 0.0, k=PAPER.horizon - 1)
     _, _, _, term, trunc, info = step(s, jnp.array([0.0, 0.0]), CANON)
-    assert bool(trunc) and not bool(term) and int(info["outcome"]) == Outcome.HORIZON
+    assert bool(trunc) and not bool(term) and int(info["outcome"]) == StepEnd.HORIZON
 
 
 def test_batched_autoreset_matches_vmap():

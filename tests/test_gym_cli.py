@@ -6,9 +6,11 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium.utils.env_checker import check_env
 
 import multihyrl  # noqa: F401  (registers the env id)
+from conftest import assert_figure
 from multihyrl.cli import main
 
 
@@ -32,7 +34,7 @@ def test_env_checker_passes():
 def test_layout_show_and_validate(tmp_path, capsys):
     out = tmp_path / "l.png"
     assert main(["layout", "show", "paper-10", "--out", str(out)]) == 0
-    assert out.stat().st_size > 1000
+    assert_figure(out, min_width=800)  # the layout and the image side by side
     assert main(["layout", "validate", "paper-8"]) == 0
 
 
@@ -49,7 +51,8 @@ def test_bench_env_json(tmp_path):
     path = tmp_path / "b.json"
     assert main(["bench", "env", "--batch-size", "32", "--steps", "10", "--repeats", "1", "--json", str(path)]) == 0
     data = json.loads(path.read_text())
-    assert data["env_steps_per_s"] > 0 and data["batch_size"] == 32 and "versions" in data
+    assert data["batch_size"] == 32 and data["steps_per_env"] == 10 and "versions" in data
+    assert data["env_steps_per_s"] == pytest.approx(32 * 10 / data["seconds"])
 
 
 def test_compilation_cache_dir_resolution(tmp_path):

@@ -36,7 +36,7 @@ def test_constructor_errors():
         layouts.Layout(centres=[(3, 3), (3.5, 3)])
     with pytest.raises(LayoutError, match="shape"):
         layouts.Layout(centres=[1, 2, 3])
-    with pytest.raises(LayoutError, match="set point lies inside"):
+    with pytest.raises(LayoutError, match=r"set point \(.*\) lies inside"):
         layouts.Layout(centres=[(0.2, 0)])
     with pytest.raises(LayoutError, match="2 radii for 3"):
         layouts.Layout(centres=[(3, 3), (-3, 3), (3, -3)], radii=[0.5, 0.5])

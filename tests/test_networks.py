@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from multihyrl.learning import NetworkConfig, actor_critic, init_params, param_shapes
-from multihyrl.learning.networks import (conv2d_batch_last, gaussian_entropy, gaussian_log_prob,
-                                         max_pool_batch_last)
+from multihyrl.learning.networks import conv2d_batch_last, gaussian_entropy, gaussian_log_prob, max_pool_batch_last
 
 
 def test_conv_matches_reference_convolution():
@@ -78,7 +77,8 @@ def test_matches_a_numpy_forward_pass():
     vector = rng.normal(size=(3, 2)).astype(np.float32)
 
     def forward(img, vec):
-        w, b = params["features_extractor.extractors.image.0.weight"], params["features_extractor.extractors.image.0.bias"]
+        w = params["features_extractor.extractors.image.0.weight"]
+        b = params["features_extractor.extractors.image.0.bias"]
         conv = np.zeros((2, 30, 30), np.float32)
         for c in range(2):
             for i in range(30):
@@ -90,7 +90,8 @@ def test_matches_a_numpy_forward_pass():
         f = np.concatenate([pooled, v])
         h = f
         for i in (0, 2):
-            h = np.maximum(params[f"mlp_extractor.policy_net.{i}.weight"] @ h + params[f"mlp_extractor.policy_net.{i}.bias"], 0)
+            layer = f"mlp_extractor.policy_net.{i}"
+            h = np.maximum(params[f"{layer}.weight"] @ h + params[f"{layer}.bias"], 0)
         return params["action_net.weight"] @ h + params["action_net.bias"]
 
     mean, _, _ = actor_critic({k: jnp.asarray(v) for k, v in params.items()}, image, vector)

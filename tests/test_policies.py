@@ -1,14 +1,14 @@
-"""Sec. 4.4 / DESIGN.md §6: the set-restricted task of pi_q (starts and the barrier's clearance)."""
+"""Sec. 4.4 / docs/METHOD.md §12: the set-restricted task of pi_q (starts and the barrier's clearance)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from multihyrl import layouts
 from multihyrl import sets as S
 from multihyrl.artifacts import ROOT
 from multihyrl.hybrid.policies import set_clearance, set_task
-from multihyrl import layouts
 
 pytestmark = pytest.mark.skipif(not (ROOT / "sets" / "sets.npz").exists(), reason="sets not shipped")
 

@@ -9,7 +9,8 @@ import pytest
 
 from multihyrl import layouts
 from multihyrl.errors import CheckpointError
-from multihyrl.learning import PPOConfig, Policy, Task, gae, init_params, load_agent, make_train, save_agent
+from multihyrl.files import seal
+from multihyrl.learning import Policy, PPOConfig, Task, gae, init_params, load_agent, make_train, save_agent
 from multihyrl.learning.ppo import clipped_surrogate, normalize
 
 
@@ -75,8 +76,12 @@ def test_agent_checkpoint_roundtrip_and_errors(tmp_path):
     with pytest.raises(CheckpointError, match="sidecar"):
         load_agent(tmp_path / "lonely.npz")
     (tmp_path / "junk.npz").write_text("junk")
+    (tmp_path / "junk.json").write_text(json.dumps(seal({"format": "multihyrl-agent/1", "params_sha256": "0"})))
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_agent(tmp_path / "junk.npz")
+    # the same junk sidecar without its seal: refused before the arrays are read
     (tmp_path / "junk.json").write_text(json.dumps({"format": "multihyrl-agent/1", "params_sha256": "0"}))
-    with pytest.raises(CheckpointError, match="not a readable"):
+    with pytest.raises(CheckpointError, match="no sidecar_sha256"):
         load_agent(tmp_path / "junk.npz")
 
 

@@ -12,8 +12,8 @@ from multihyrl import layouts
 from multihyrl import sets as S
 from multihyrl.artifacts import ROOT
 from multihyrl.hybrid import partition as P
-from multihyrl.hybrid.sets import from_arrays
 from multihyrl.hybrid.critical import divergence, load_critical_points, symmetric_pairs
+from multihyrl.hybrid.sets import from_arrays
 from multihyrl.hybrid.voronoi import relaxed_cells
 
 
@@ -84,7 +84,8 @@ def test_rough_labels_regions():
     cfg = P.PartitionConfig()
     hull, pc = P.smoothed_hull(cp, cfg)
     line = P.centre_line(pc, cfg)
-    assert np.polyval(line, -2.0) == pytest.approx(0.0, abs=1e-9) and np.polyval(line, 0.0) == pytest.approx(0, abs=1e-9)
+    assert np.polyval(line, -2.0) == pytest.approx(0.0, abs=1e-9)
+    assert np.polyval(line, 0.0) == pytest.approx(0, abs=1e-9)
     lab = P.rough_labels(np.array([[-4.0, 0.3], [0.5, 0.5], [-1.0, 0.1], [3.0, 3.0], [3.0, -3.0], [-2.0, 0.1]]),
                          hull, line, cfg)
     # S1 (hull), S2 (near p*), S3 (centre line), S4 (above), S5 (below), S3 inside the obstacle
@@ -144,7 +145,7 @@ def test_shipped_critical_points_and_overlap():
     disc = np.column_stack([r * np.cos(a), r * np.sin(a)])
     assert np.all(np.asarray(sets.label(disc)) == 2)
     assert P.overlap_disc_radius(np.asarray(sets.labels), sets.partition) >= 1.5 - 1e-9
-    # the S3 band runs through the obstacle (DESIGN.md §5): the overlap is wider than the
+    # the S3 band runs through the obstacle (docs/METHOD.md §7.4): the overlap is wider than the
     # largest perceived jump of the paper's noise mapped into the canonical frame
     assert P.minimum_overlap_width(np.asarray(sets.labels), sets.partition, None) > 0.35
     inside = np.array([[-2.0, 0.0], [-2.4, 0.05], [-1.6, -0.05]])

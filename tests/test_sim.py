@@ -1,6 +1,7 @@
 """Sample-and-hold evaluation: eq. 15, hold semantics, outcome classification, batching."""
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -8,11 +9,16 @@ import numpy as np
 import pytest
 
 from multihyrl import layouts
-from multihyrl.errors import MultiHyRLError
 from multihyrl.env import integrate
-from multihyrl.sim import (ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate, parse_ics,
-                           square_wave_sign)
+from multihyrl.errors import MultiHyRLError
+from multihyrl.sim import ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate, parse_ics, square_wave_sign
 from multihyrl.sim.evaluate import _simulate_jit
+from multihyrl.types import EpisodeOutcome as O
+
+
+class Counter(NamedTuple):
+    k: jax.Array  # (B,) int32: samples so far
+    seen: jax.Array  # (B, 2): the last perceived position
 
 
 @dataclass(frozen=True)
@@ -24,12 +30,15 @@ class Scripted:
     name: str = "scripted"
 
     def init(self, keys, position, heading, layout, setpoint):
-        return {"k": jnp.zeros(position.shape[0], jnp.int32), "seen": jnp.zeros_like(position)}
+        return Counter(jnp.zeros(position.shape[0], jnp.int32), jnp.zeros_like(position))
 
     def act(self, logic, obs, position, heading, t, layout, setpoint):
-        k = logic["k"].astype(jnp.float32)[:, None]
+        k = logic.k.astype(jnp.float32)[:, None]
         action = jnp.asarray(self.base, jnp.float32) + jnp.asarray(self.ramp, jnp.float32) * k
-        return action, {"k": logic["k"] + 1, "seen": position}
+        return action, Counter(logic.k + 1, position)
+
+    def summary(self, logic):
+        return {"samples": logic.k}
 
 
 jax.tree_util.register_dataclass(Scripted, data_fields=[], meta_fields=["base", "ramp", "name"])
@@ -52,22 +61,25 @@ def test_square_wave_sequence_and_perturbation():
     k = np.arange(1, 50)
     np.testing.assert_array_equal(np.asarray(square_wave_sign(k)), np.where(np.cos(np.pi * k) >= 0, 1.0, -1.0))
     a = SquareWave(0.2, 0.3)
-    dp, dth = a.perturbation(1, None, None, None)
-    np.testing.assert_allclose(np.asarray(dp), [-0.2, 0.2]) and np.testing.assert_allclose(float(dth), -0.3)
-    dp, dth = a.perturbation(2, None, None, None)
+    dp, dth = a.perturbation(1, None, None, None, None, None)
+    np.testing.assert_allclose(np.asarray(dp), [-0.2, 0.2])
+    np.testing.assert_allclose(float(dth), -0.3)
+    dp, dth = a.perturbation(2, None, None, None, None, None)
     np.testing.assert_allclose(np.asarray(dp), [0.2, -0.2])
-    dp, dth = a.perturbation(0, None, None, None)
+    np.testing.assert_allclose(float(dth), 0.3)
+    dp, dth = a.perturbation(0, None, None, None, None, None)
     assert float(jnp.abs(dp).sum()) == 0 and float(dth) == 0
-    dp, dth = UniformNoise(0.1, 0.2).perturbation(3, jax.random.PRNGKey(0), None, None)
+    dp, dth = UniformNoise(0.1, 0.2).perturbation(3, jax.random.PRNGKey(0), None, None, None, None)
     assert float(jnp.abs(dp).max()) <= 0.1 and abs(float(dth)) <= 0.2
-    dp, dth = ConstantBias(0.1, -0.1, 0.05).perturbation(3, None, None, None)
+    dp, dth = ConstantBias(0.1, -0.1, 0.05).perturbation(3, None, None, None, None, None)
     np.testing.assert_allclose(np.asarray(dp), [0.1, -0.1])
+    np.testing.assert_allclose(float(dth), 0.05)
 
 
 def test_controller_sees_the_perturbed_position():
     cfg = SimConfig(horizon=3, record_trajectory=True)
     out = run(Scripted(base=(0.0, 0.0)), EMPTY, [[3.0, 3.0, 0.0]], SquareWave(0.2, 0.0), cfg)
-    np.testing.assert_allclose(out["perceived"][0], [[3.0, 3.0], [2.8, 3.2], [3.2, 2.8]], atol=1e-6)
+    np.testing.assert_allclose(out.trace.perceived[0], [[3.0, 3.0], [2.8, 3.2], [3.2, 2.8]], atol=1e-6)
 
 
 def test_hold_semantics():
@@ -78,9 +90,9 @@ def test_hold_semantics():
     p, th = np.array([-3.0, 1.0]), 0.4
     for k in range(6):
         action = np.array([0.5, -0.4]) + np.array([0.1, 0.2]) * k
-        np.testing.assert_allclose(out["actions"][0, k], np.clip(action, -1, 1), atol=1e-6)
+        np.testing.assert_allclose(out.trace.action[0, k], np.clip(action, -1, 1), atol=1e-6)
         p, th = integrate(p, th, action, 0.05)
-        np.testing.assert_allclose(out["trajectory"][0, k + 1], np.asarray(p), atol=2e-5)
+        np.testing.assert_allclose(out.trace.position[0, k + 1], np.asarray(p), atol=2e-5)
 
 
 def test_outcomes_on_constructed_cases():
@@ -88,15 +100,16 @@ def test_outcomes_on_constructed_cases():
     cases = [[-3.0, 0.0, 0.0],  # straight into the obstacle: collision
              [-3.0, 2.0, 0.0]]  # passes above it, ends 5.0 past p*'s x: stuck
     out = run(Scripted(base=(1.0, 0.0)), layout, cases)
-    assert out["outcome"].tolist() == [4, 3]  # collision, stuck
-    assert out["time"][0] == pytest.approx(2.5, abs=1e-4)  # boundary at x = -0.5 reached after 2.5 s
+    assert out.outcome.tolist() == [O.COLLISION, O.STUCK]
+    assert out.stats["samples"].tolist() == [50, 200]  # the logic freezes when the episode ends
+    assert out.time[0] == pytest.approx(2.5, abs=1e-4)  # boundary at x = -0.5 reached after 2.5 s
     # stop in front of it: stuck; hover 0.3 from p*: settled
     out = run(Scripted(base=(0.0, 0.0)), layout, [[-1.5, 0.0, 0.0], [5.3, 0.0, 0.0]])
-    assert out["outcome"].tolist() == [3, 2]
-    np.testing.assert_allclose(out["final_distance"], [6.5, 0.3], atol=1e-5)
+    assert out.outcome.tolist() == [O.STUCK, O.SETTLED]
+    np.testing.assert_allclose(out.final_distance, [6.5, 0.3], atol=1e-5)
     # leaving the world
     out = run(Scripted(base=(1.0, 0.0)), layout, [[9.0, 5.0, 0.0]])
-    assert out["outcome"].tolist() == [5] and out["time"][0] == pytest.approx(1.0, abs=1e-4)
+    assert out.outcome.tolist() == [O.OUT_OF_BOUNDS] and out.time[0] == pytest.approx(1.0, abs=1e-4)
 
 
 def test_events_between_samples():
@@ -106,11 +119,11 @@ def test_events_between_samples():
     start = [[-1.025, 0.4999, 0.0]]
     for substeps in (1, 10):
         out = run(Scripted(base=(1.0, 0.0)), layout, start, cfg=SimConfig(substeps=substeps))
-        assert out["outcome"].tolist() == [4], substeps
+        assert out.outcome.tolist() == [O.COLLISION], substeps
     through = layouts.Layout(centres=[(9.0, 9.0)], radii=0.3, setpoint=(0.0, 0.05), name="ball")
     out = run(Scripted(base=(1.0, 0.0)), through, [[-1.025, 0.0, 0.0]], cfg=SimConfig(substeps=1))
-    assert out["outcome"].tolist() == [1]
-    assert out["time"][0] == pytest.approx((1.025 - np.sqrt(0.1**2 - 0.05**2)), abs=1e-4)
+    assert out.outcome.tolist() == [O.REACHED]
+    assert out.time[0] == pytest.approx((1.025 - np.sqrt(0.1**2 - 0.05**2)), abs=1e-4)
 
 
 def test_batched_and_one_by_one_agree():
@@ -122,8 +135,8 @@ def test_batched_and_one_by_one_agree():
     for i, a in enumerate(attacks):
         for j in range(len(starts)):
             one = evaluate(ctrl, layout, [a], starts[j:j + 1], seed=3)
-            assert one.raw["outcome"][0] == ev.setting(i)["outcome"][j]
-            np.testing.assert_allclose(one.raw["final_position"][0], ev.setting(i)["final_position"][j], atol=1e-6)
+            assert one.raw.outcome[0] == ev.setting(i).outcome[j]
+            np.testing.assert_allclose(one.raw.final_position[0], ev.setting(i).final_position[j], atol=1e-6)
 
 
 def test_initial_conditions():

@@ -14,9 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import __version__
+from . import __version__, layouts
 from . import env as E
-from . import layouts
 from .config import PAPER
 
 
@@ -69,19 +68,19 @@ def make_env_rollout(cfg: EnvBenchConfig):
         state, obs = batch_reset(jax.random.split(sub, cfg.batch_size), params, config)
 
         def body(carry, k):
-            state, image_sum, reward_sum = carry
+            state, image_sum, reward_sum, vector_sum = carry
             k_act, k_reset = jax.random.split(k)
             action = jax.random.uniform(k_act, (cfg.batch_size, 2), minval=-1.0, maxval=1.0)
             state, obs, rew, done, _ = E.batch_step_autoreset(jax.random.split(k_reset, cfg.batch_size), state, action,
                                                   params, config)
             image_sum = image_sum + jnp.sum(obs.image, axis=0, dtype=jnp.uint8)
-            return (state, image_sum, reward_sum + jnp.sum(rew) + jnp.sum(obs.vector)), None
+            return (state, image_sum, reward_sum + jnp.sum(rew), vector_sum + jnp.sum(obs.vector)), None
 
-        init = (state, jnp.sum(obs.image, axis=0, dtype=jnp.uint8), jnp.float32(0))
-        (state, image_sum, reward_sum), _ = jax.lax.scan(body, init, jax.random.split(key, cfg.steps))
+        init = (state, jnp.sum(obs.image, axis=0, dtype=jnp.uint8), jnp.float32(0), jnp.float32(0))
+        (state, image_sum, reward_sum, vector_sum), _ = jax.lax.scan(body, init, jax.random.split(key, cfg.steps))
         checksum = jnp.sum(image_sum.astype(jnp.uint32) * jnp.arange(1, image_sum.size + 1, dtype=jnp.uint32)
                            .reshape(image_sum.shape))
-        return checksum, reward_sum
+        return checksum, reward_sum, vector_sum
 
     return jax.jit(rollout)
 
@@ -94,7 +93,7 @@ def bench_env(cfg: EnvBenchConfig = EnvBenchConfig()) -> dict:
     jax.block_until_ready(rollout(key))
     compile_s = time.perf_counter() - start
     seconds = time_best(rollout, key, repeats=cfg.repeats)
-    checksum, reward_sum = rollout(key)
+    checksum, reward_sum, vector_sum = rollout(key)
     steps = cfg.batch_size * cfg.steps
     return {
         "benchmark": "env",
@@ -106,6 +105,7 @@ def bench_env(cfg: EnvBenchConfig = EnvBenchConfig()) -> dict:
         "layout": cfg.layout,
         "image_checksum": int(checksum),
         "reward_sum": float(reward_sum),
+        "observation_vector_sum": float(vector_sum),
         "seed": cfg.seed,
         "repeats": cfg.repeats,
         **machine_info(),

@@ -1,4 +1,5 @@
-"""The `multihyrl` command. Every subcommand is documented in docs/CLI.md and by `--help`.
+"""The `multihyrl` command: argument parsing and dispatch only. Every subcommand is documented
+in docs/CLI.md and by `--help`; the work is done by the modules each command names.
 
 Bad input ends in one message on stderr and exit status 2, never a traceback.
 """
@@ -8,22 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import warnings
 from pathlib import Path
 
-from .errors import MultiHyRLError
-
-
-def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise MultiHyRLError(f"{what} must be {n} comma-separated numbers, got '{text}'") from None
-    if len(values) != n:
-        raise MultiHyRLError(f"{what} must be {n} comma-separated numbers, got '{text}'")
-    return values
-
+from .errors import MultiHyRLError, TrainingInterrupted
+from .parsing import FRACTION, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers
 
 CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
 
@@ -58,26 +50,13 @@ def _command_line() -> str:
     return "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
 
 
-def _fraction(text: str) -> float:
-    """argparse type: a number in [0, 1]."""
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got '{text}'") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {value}")
-    return value
-
-
-def write_json(data: dict, path: str | None) -> None:
+def print_json(data: dict, path: str | None) -> None:
     """Print `data` as JSON and, with a path, also write it there."""
-    text = json.dumps(data, indent=2)
+    from .report import write_json
+
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(text + "\n")
-    print(text)
+        write_json(data, path, indent=2)
+    print(json.dumps(data, indent=2, allow_nan=False))
 
 
 def _load_layout(spec: str):
@@ -89,21 +68,41 @@ def _load_layout(spec: str):
     return layout
 
 
+def _setpoint(args, layout) -> tuple[float, float]:
+    """--setpoint (default: the layout's), inside the world and outside every obstacle."""
+    from .layouts import check_setpoint
+
+    if not args.setpoint:
+        return tuple(float(v) for v in layout.setpoint)
+    return tuple(float(v) for v in check_setpoint(layout, numbers(args.setpoint, 2, "--setpoint")))
+
+
+def _noise(args, default=None) -> list[tuple[float, ...]]:
+    """--noise EPS_P,EPS_XI settings (repeatable): finite magnitudes >= 0."""
+    from .sim import PAPER_NOISE
+
+    if not args.noise:
+        return list(PAPER_NOISE if default is None else default)
+    return [numbers(n, 2, "--noise", minimum=0.0) for n in args.noise]
+
+
 # ---------------------------------------------------------------------------------- layout
 def cmd_layout_list(args) -> None:
     from . import layouts
+    from .plots import plural
 
     for name in layouts.names():
         layout = layouts.load(name)
         relaxed = f"  relaxes {', '.join(layout.relaxes)}" if layout.relaxes else ""
-        print(f"{name:14s} {layout.n_obstacles:2d} obstacles  p* = {tuple(float(v) for v in layout.setpoint)}{relaxed}")
+        x, y = (float(v) for v in layout.setpoint)
+        print(f"{name:14s} {plural(layout.n_obstacles, 'obstacle'):12s}  p* = ({x:g}, {y:g}){relaxed}")
 
 
 def cmd_layout_validate(args) -> None:
     from . import layouts
 
     layout = layouts.load(args.layout, strict=False)
-    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else None
+    setpoint = _setpoint(args, layout)
     violations = layouts.validate(layout, setpoint)
     if not violations:
         print(f"layout '{layout.name}': OK ({layout.n_obstacles} obstacles satisfy O1-O3)")
@@ -118,21 +117,17 @@ def cmd_layout_validate(args) -> None:
 def cmd_layout_show(args) -> None:
     import numpy as np
 
+    from .layouts import pose_facing_obstacle
     from .plots import plot_layout
 
     layout = _load_layout(args.layout)
-    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else tuple(float(v) for v in layout.setpoint)
+    setpoint = _setpoint(args, layout)
     if args.pose:
-        x, y, theta = _floats(args.pose, 3, "--pose")
+        x, y, theta = numbers(args.pose, 3, "--pose")
         pose = (np.array([x, y]), theta)
-    else:  # in front of obstacle 1, on the side of p*, looking at it
-        c = np.asarray(layout.centres[0], np.float64)
-        away = np.asarray(setpoint) - c
-        away = away / (np.linalg.norm(away) or 1.0)
-        p = c + (float(layout.radii[0]) + 0.6) * away
-        pose = (p, float(np.arctan2(*(c - p)[::-1])) + 0.4)
-    out = plot_layout(layout, setpoint, pose, args.out)
-    print(f"wrote {out}")
+    else:
+        pose = pose_facing_obstacle(layout, setpoint)
+    print(f"wrote {plot_layout(layout, setpoint, pose, args.out)}")
 
 
 def cmd_layout_random(args) -> None:
@@ -147,93 +142,73 @@ def cmd_layout_random(args) -> None:
         print(json.dumps(data, indent=2))
 
 
-# ----------------------------------------------------------------------------------- bench
-def cmd_bench_env(args) -> None:
-    from .bench import EnvBenchConfig, bench_env
-
-    cfg = EnvBenchConfig(layout=args.layout, batch_size=args.batch_size, steps=args.steps, repeats=args.repeats,
-                         seed=args.seed)
-    write_json(bench_env(cfg), args.json)
-
-
 # ----------------------------------------------------------------------------------- train
 def _ppo_config(args):
+    from .config import config_from_dict
     from .learning.ppo import PRESETS, PPOConfig
 
     if args.config in PRESETS:
         cfg = PRESETS[args.config]
     else:
         try:
-            cfg = PPOConfig.from_dict(json.loads(Path(args.config).read_text()))
+            cfg = config_from_dict(PPOConfig, json.loads(Path(args.config).read_text()))
         except OSError as exc:
-            raise MultiHyRLError(f"--config: not a preset ({sorted(PRESETS)}) and not readable: {exc.strerror}") from None
+            raise MultiHyRLError(f"--config: not a preset ({sorted(PRESETS)}) and not readable: "
+                                 f"{exc.strerror}") from None
         except (ValueError, TypeError) as exc:
             raise MultiHyRLError(f"--config '{args.config}': not a valid PPO config ({exc})") from None
-    changes = {}
-    for item in args.set or []:
-        key, _, value = item.partition("=")
-        if not hasattr(cfg, key) or key in ("network", "env"):
-            raise MultiHyRLError(f"--set {item}: unknown PPO field '{key}'")
-        kind = type(getattr(cfg, key))
-        try:
-            changes[key] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
-        except ValueError:
-            raise MultiHyRLError(f"--set {item}: '{value}' is not a {kind.__name__}") from None
+    cfg = cfg.with_overrides(args.set or [])
     if args.steps is not None:
-        changes["total_steps"] = args.steps
-    cfg = cfg.replace(**changes)
-    if args.checkpoint_every <= 0 or args.snapshot_every < 0:
-        raise MultiHyRLError("--checkpoint-every must be > 0 and --snapshot-every >= 0")
-    if cfg.total_steps <= 0 or cfg.rollout_size % cfg.minibatch_size:
-        raise MultiHyRLError("total_steps must be > 0 and n_envs * n_steps a multiple of minibatch_size")
+        cfg = cfg.replace(total_steps=args.steps)
+    if cfg.total_steps <= 0:
+        raise MultiHyRLError(f"total_steps must be > 0, got {cfg.total_steps}")
+    if cfg.rollout_size % cfg.minibatch_size:
+        raise MultiHyRLError(f"n_envs * n_steps = {cfg.rollout_size} is not a multiple of minibatch_size = "
+                             f"{cfg.minibatch_size}")
     return cfg
 
 
-def cmd_train_normal(args) -> None:
+def _train(args, cfg, **kwargs) -> None:
     from .learning.train import run_training
 
-    cfg = _ppo_config(args)
-    command = _command_line()
+    rounded = "" if cfg.total_steps % cfg.rollout_size == 0 else (
+        f" (total_steps = {cfg.total_steps:,} rounded up to whole rollouts)")
+    print(f"training {cfg.n_updates:,} PPO update(s) of {cfg.n_envs} x {cfg.n_steps} = "
+          f"{cfg.n_updates * cfg.rollout_size:,} env steps{rounded}", file=sys.stderr)
     path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
-                        snapshot_every=args.snapshot_every,
-                        name="normal", command=command, progress=not args.no_progress)
+                        snapshot_every=args.snapshot_every, command=_command_line(), progress=not args.no_progress,
+                        **kwargs)
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
+
+
+def cmd_train_normal(args) -> None:
+    _train(args, _ppo_config(args), name="normal")
 
 
 def cmd_train_hybrid(args) -> None:
-    from .artifacts import ROOT, agent_path
+    from .artifacts import agent_path
     from .hybrid.policies import set_task
-    from .hybrid.sets import load
+    from .hybrid.sets import load, read_sets_sidecar
     from .learning.checkpoint import load_agent
-    from .learning.train import run_training
 
+    # --init none: orthogonal init from --seed; footnote 8 makes the normal agent's parameters
+    # optional, and the authors' released pi_q are uncorrelated with their normal agent
     cfg = _ppo_config(args)
-    # --init none: orthogonal init from --seed; the authors' released pi_q are uncorrelated
-    # with their released normal agent (README "Conventions"), footnote 8 makes init optional
     init_params, init_info = (None, {}) if args.init == "none" else load_agent(agent_path(args.init))
-    sets = load(args.sets)
-    sets_file = Path(args.sets).with_suffix(".json") if args.sets else ROOT / "sets" / "sets.json"
-    task = set_task(sets, args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
-    command = _command_line()
-    path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
-                        snapshot_every=args.snapshot_every,
-                        task=task, init_from=init_params, name=f"pi{args.mode}", command=command,
-                        progress=not args.no_progress,
-                        extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
-                                    "sets": str(args.sets or "shipped"),
-                                    "sets_sha256": json.loads(sets_file.read_text())["sha256"], "mode": args.mode,
-                                    "critical_start_fraction": args.critical_start_fraction})
-    print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
+    task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
+    _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
+           extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
+                       "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
+                       "mode": args.mode, "critical_start_fraction": args.critical_start_fraction})
 
 
 def cmd_check_normal(args) -> None:
     from .artifacts import load_policy
     from .learning.check import canonical_check
 
-    policy = load_policy(args.agent)
-    result = canonical_check(policy, episodes=args.episodes, seed=args.seed)
+    result = canonical_check(load_policy(args.agent), episodes=args.episodes, seed=args.seed)
     result["agent"] = str(args.agent)
-    write_json(result, args.json)
+    print_json(result, args.json)
 
 
 # -------------------------------------------------------------------------------- evaluate
@@ -241,52 +216,47 @@ def cmd_evaluate(args) -> None:
     import time
 
     from .experiments import make_controller
-    from .sim import PAPER_NOISE, SimConfig, SquareWave, evaluate, outcome_table, parse_ics, plot_evaluations
+    from .report import write_json
+    from .sim import SimConfig, SquareWave, evaluate, outcome_table, plot_evaluations
+    from .sim.ics import for_layout
 
     layout = _load_layout(args.layout)
-    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else tuple(float(v) for v in layout.setpoint)
-    noise = [_floats(n, 2, "--noise") for n in args.noise] if args.noise else list(PAPER_NOISE)
-    if any(v < 0 for n in noise for v in n):
-        raise MultiHyRLError("--noise magnitudes must be >= 0")
-    starts = parse_ics(args.ics, setpoint)
+    setpoint = _setpoint(args, layout)
+    noise = _noise(args)
+    starts = for_layout(args.ics, layout, setpoint)
     controller = make_controller(args.agent)
     cfg = SimConfig(record_trajectory=bool(args.plot), substeps=args.substeps)
+    if not args.no_progress:
+        print(f"evaluate: {len(starts) * len(noise)} episodes ({len(starts)} starts x {len(noise)} settings) of "
+              f"{args.agent} on {layout.name}, in one compiled call...", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     ev = evaluate(controller, layout, [SquareWave(*n) for n in noise], starts, seed=args.seed, agent=args.agent,
                   setpoint=setpoint, cfg=cfg)
-    seconds = time.perf_counter() - t0
     print(outcome_table(ev), file=sys.stderr)
-    print(f"{len(starts) * len(noise)} episodes in {seconds:.1f} s", file=sys.stderr)
+    print(f"{len(starts) * len(noise)} episodes in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if args.plot:
         print(f"wrote {plot_evaluations([ev], args.plot)}", file=sys.stderr)
-    doc = ev.to_json()
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(doc, indent=1) + "\n")
-        print(f"wrote {args.json}", file=sys.stderr)
+        print(f"wrote {write_json(ev.to_json(), args.json)}", file=sys.stderr)
     else:
-        print(json.dumps({k: v for k, v in doc.items() if k != "settings"} | {
-            "settings": [{k: v for k, v in s.items() if k != "episodes"} for s in doc["settings"]]}, indent=1))
+        print(json.dumps(ev.to_json(episodes=False), indent=1))
 
 
 def cmd_arc(args) -> None:
-    import numpy as np
-
     from .experiments import make_controller
+    from .hybrid.supervisor import HybridController
     from .plots import plot_hybrid_arc
     from .sim import SimConfig, SquareWave, evaluate
-    from .sim.ics import towards
+    from .sim.ics import free, single
 
     layout = _load_layout(args.layout)
-    values = [float(v) for v in args.start.split(",")] if args.start else []
-    if len(values) not in (2, 3):
-        raise MultiHyRLError("--start must be X,Y or X,Y,THETA")
-    if len(values) == 2:
-        values.append(float(towards(layout.setpoint, np.array([values]))[0]))
+    start = single(layout.setpoint, numbers(args.start, (2, 3), "--start"))
+    if not free(layout, start)[0]:
+        raise MultiHyRLError(f"--start {args.start}: outside the world or inside an obstacle of '{layout.name}'")
     controller = make_controller(args.agent)
-    if not hasattr(controller, "summary"):
+    if not isinstance(controller, HybridController):
         raise MultiHyRLError(f"--agent {args.agent}: an arc plot needs a hybrid agent (hybrid, authors-hybrid)")
-    ev = evaluate(controller, layout, [SquareWave(*_floats(args.noise, 2, "--noise"))], np.array([values], np.float32),
+    ev = evaluate(controller, layout, [SquareWave(*numbers(args.noise, 2, "--noise", minimum=0.0))], start,
                   seed=args.seed, agent=args.agent, cfg=SimConfig(record_trajectory=True))
     print(f"wrote {plot_hybrid_arc(ev, args.out)}")
 
@@ -294,38 +264,48 @@ def cmd_arc(args) -> None:
 def cmd_experiment(args) -> None:
     from . import experiments
 
-    if args.name == "fig3":
-        result = experiments.fig3(args.out, agent=args.agent[0], seed=args.seed)
-    else:
-        result = experiments.fig6(args.out, agents=tuple(args.agent), seed=args.seed)
+    run = experiments.EXPERIMENTS[args.name]
+    result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
+                 progress=not args.no_progress)
     print(Path(result["table"]).read_text())
     print(f"{result['episodes']} episodes in {result['seconds']:.1f} s; wrote {result['figure']}, "
-          f"{result['table']}, {result['csv']}")
+          f"{result['table']}, {result['csv']}, {result['json']}")
 
 
 def cmd_select(args) -> None:
     from .experiments import select_hybrid
+    from .report import markdown_table, write_json
 
-    noise = [_floats(n, 2, "--noise") for n in args.noise] if args.noise else None
-    rows = select_hybrid(args.pi0, args.pi1, args.layout, **({"noise": noise} if noise else {}), ics=args.ics,
-                         seed=args.seed, sets=args.sets, progress=not args.no_progress)
-    fields = [k for k in rows[0] if not k.endswith("_sha256")]  # the hashes go to --json only
-    print("| " + " | ".join(fields) + " |\n|" + "---|" * len(fields))
-    for r in rows:
-        print("| " + " | ".join(str(r[k]) for k in fields) + " |")
+    noise = _noise(args)
+    rows = select_hybrid(args.pi0, args.pi1, args.layout, noise, ics=args.ics, seed=args.seed, sets=args.sets,
+                         progress=not args.no_progress)
+    print(markdown_table(rows, [k for k in rows[0] if not k.endswith("_sha256")]))  # the hashes go to --json only
     print(f"best: pi0={rows[0]['pi0']} pi1={rows[0]['pi1']} ({rows[0]['failures']} failures)")
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps({"command": _command_line(), "layouts": args.layout, "ics": args.ics,
-                                               "seed": args.seed, "noise": noise, "sets": args.sets or "shipped",
-                                               "rows": rows}, indent=1) + "\n")
-        print(f"wrote {args.json}")
+        doc = {"command": _command_line(), "layouts": args.layout, "ics": args.ics, "seed": args.seed,
+               "noise": [list(n) for n in noise], "sets": args.sets or "shipped", "rows": rows}
+        print(f"wrote {write_json(doc, args.json)}")
+
+
+# ------------------------------------------------------------------------------------ bench
+def cmd_bench_env(args) -> None:
+    from .bench import EnvBenchConfig, bench_env
+
+    cfg = EnvBenchConfig(layout=args.layout, batch_size=args.batch_size, steps=args.steps, repeats=args.repeats,
+                         seed=args.seed)
+    print_json(bench_env(cfg), args.json)
 
 
 def cmd_bench_train(args) -> None:
     from .bench import bench_train
 
-    write_json(bench_train(updates=args.updates, seed=args.seed, config=args.config), args.json)
+    print_json(bench_train(updates=args.updates, seed=args.seed, config=args.config), args.json)
+
+
+def cmd_bench_sets(args) -> None:
+    from .bench import bench_sets
+
+    print_json(bench_sets(layout=args.layout, batch=args.batch), args.json)
 
 
 # ------------------------------------------------------------------------ sets (Sec. 4.2-4.3)
@@ -334,9 +314,8 @@ def cmd_critical_points(args) -> None:
     from .hybrid.critical import CriticalConfig, find_critical_points, save_critical_points
     from .plots import plot_critical_points
 
-    policy = load_policy(args.agent)
     cfg = CriticalConfig() if args.iterations is None else CriticalConfig(n_it=args.iterations)
-    result = find_critical_points(policy, cfg, seed=args.seed, progress=not args.no_progress)
+    result = find_critical_points(load_policy(args.agent), cfg, seed=args.seed, progress=not args.no_progress)
     result["agent"] = str(args.agent)
     path = save_critical_points(result, args.out, agent=args.agent)
     plot = plot_critical_points(result, Path(path).with_suffix(".png"))
@@ -353,7 +332,7 @@ def cmd_partition(args) -> None:
     critical = load_critical_points(args.critical)
     cfg = partition.PartitionConfig(keep_rough_overlap=not args.pure_svm,
                                     s3_outside_obstacle=args.s3_outside_obstacle)
-    built = partition.build(critical["critical_points"], cfg)
+    built = partition.build(critical["critical_points"], cfg, progress=not args.no_progress)
     sets = from_arrays(built["labels"], critical["critical_points"], cfg)
     path = sets.save(args.out, svm=built["svm"], stats=built["stats"],
                      critical_points_file=str(args.critical or "shipped"), source_agent=critical.get("agent"),
@@ -368,33 +347,54 @@ def cmd_sets_show(args) -> None:
     from .plots import plot_sets
 
     layout = _load_layout(args.layout)
-    setpoint = _floats(args.setpoint, 2, "--setpoint") if args.setpoint else tuple(float(v) for v in layout.setpoint)
-    print(f"wrote {plot_sets(load(args.sets), layout, setpoint, args.out)}")
+    print(f"wrote {plot_sets(load(args.sets), layout, _setpoint(args, layout), args.out)}")
 
 
-def cmd_bench_sets(args) -> None:
-    from .bench import bench_sets
+# --------------------------------------------------------------------------------- parser
+def _options() -> dict[str, argparse.ArgumentParser]:
+    """Options shared by several commands, each declared once (argparse parent parsers)."""
 
-    write_json(bench_sets(layout=args.layout, batch=args.batch), args.json)
+    def parent(*spec):
+        p = argparse.ArgumentParser(add_help=False)
+        p.add_argument(*spec[0], **spec[1])
+        return p
+
+    return {
+        "seed": parent(("--seed",), dict(type=int, default=0, help="PRNG seed (default 0)")),
+        "json": parent(("--json",), dict(metavar="PATH", help="also write the JSON printed to stdout here")),
+        "progress": parent(("--no-progress",), dict(action="store_true", help="no progress bar")),
+        "layout": parent(("--layout",), dict(required=True, metavar="NAME|FILE", help="a layout name or file")),
+        "setpoint": parent(("--setpoint",), dict(metavar="X,Y", help="set point p* (default: the layout's)")),
+        "noise": parent(("--noise",), dict(action="append", metavar="EPS_P,EPS_XI",
+                                           help="square-wave noise of eq. 15 (repeatable; default: the paper's "
+                                                "four settings)")),
+        "ics": parent(("--ics",), dict(default="paper", help="paper | circle:R:N[:PHASE] | "
+                                                             "grid:XMIN:XMAX:YMIN:YMAX:N | FILE (default paper)")),
+    }
 
 
 def _training_arguments(p, default_out: str | None) -> None:
     """The options every `multihyrl train ...` command shares."""
-    p.add_argument("--steps", type=int, help="total env steps (default: the config's, 5,000,000 for paper)")
-    p.add_argument("--seed", type=int, default=0)
+    from .learning.ppo import PPOConfig
+
+    p.add_argument("--steps", type=POSITIVE_INT, help="total env steps (default: the config's, 5,000,000 for paper)")
     p.add_argument("--out", default=default_out, required=default_out is None, metavar="DIR")
     p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
     p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override one PPO field (repeatable)")
-    p.add_argument("--checkpoint-every", type=int, default=10, metavar="UPDATES")
-    p.add_argument("--snapshot-every", type=int, default=0, metavar="UPDATES",
+    fields = ", ".join(f"{name} ({f.metadata['help']}; default {f.default})"
+                       for name, f in PPOConfig.overridable().items())
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help=f"override one PPO field (repeatable). Fields: {fields}")
+    p.add_argument("--checkpoint-every", type=POSITIVE_INT, default=10, metavar="UPDATES")
+    p.add_argument("--snapshot-every", type=NONNEGATIVE_INT, default=0, metavar="UPDATES",
                    help="also keep the agent every UPDATES updates under DIR/snapshots/ (0: never)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (one log line per update)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
+    from .experiments import EXPERIMENTS
 
+    o = _options()
     parser = argparse.ArgumentParser(prog="multihyrl", description="MultiHyRL reference implementation (JAX).")
     parser.add_argument("--version", action="version", version=f"multihyrl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -403,149 +403,171 @@ def build_parser() -> argparse.ArgumentParser:
     lsub = layout.add_subparsers(dest="layout_command", required=True, metavar="ACTION")
     p = lsub.add_parser("list", help="the paper's layouts by name")
     p.set_defaults(func=cmd_layout_list)
-    p = lsub.add_parser("show", help="draw a layout, p* and the image footprint at a sample pose")
+    p = lsub.add_parser("show", help="draw a layout, p* and the image footprint at a sample pose",
+                        parents=[o["setpoint"]])
     p.add_argument("layout", metavar="NAME|FILE")
     p.add_argument("--out", required=True, metavar="PNG")
-    p.add_argument("--setpoint", metavar="X,Y", help="set point (default: the layout's)")
     p.add_argument("--pose", metavar="X,Y,THETA", help="sample pose (default: in front of obstacle 1)")
     p.set_defaults(func=cmd_layout_show)
-    p = lsub.add_parser("validate", help="check the obstacle properties (O1)-(O3); exit 2 if violated")
+    p = lsub.add_parser("validate", help="check the obstacle properties (O1)-(O3); exit 2 if violated",
+                        parents=[o["setpoint"]])
     p.add_argument("layout", metavar="NAME|FILE")
-    p.add_argument("--setpoint", metavar="X,Y")
     p.set_defaults(func=cmd_layout_validate)
-    p = lsub.add_parser("random", help="a seeded random layout satisfying (O1)-(O3), as JSON")
-    p.add_argument("--obstacles", type=int, required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--radius", type=float, default=0.5)
-    p.add_argument("--extent", type=float, default=7.0, help="centres in [-extent, extent]^2")
+    p = lsub.add_parser("random", help="a seeded random layout satisfying (O1)-(O3), as JSON", parents=[o["seed"]])
+    p.add_argument("--obstacles", type=POSITIVE_INT, required=True)
+    p.add_argument("--radius", type=POSITIVE, default=0.5)
+    p.add_argument("--extent", type=POSITIVE, default=7.0, help="centres in [-extent, extent]^2")
     p.add_argument("--out", metavar="JSON")
     p.set_defaults(func=cmd_layout_random)
 
     train = sub.add_parser("train", help="train agents with PPO (background-friendly, resumable)")
     tsub = train.add_subparsers(dest="train_command", required=True, metavar="AGENT")
-    p = tsub.add_parser("normal", help="the normal agent of Sec. 3.2 in the canonical setting")
+    p = tsub.add_parser("normal", help="the normal agent of Sec. 3.2 in the canonical setting",
+                        parents=[o["seed"], o["progress"]])
     _training_arguments(p, default_out="runs/normal")
     p.set_defaults(func=cmd_train_normal)
-
-    p = tsub.add_parser("hybrid", help="pi_0 / pi_1 of Sec. 4.4, restricted to M^ext_q, from the normal agent")
+    p = tsub.add_parser("hybrid", help="pi_0 / pi_1 of Sec. 4.4, restricted to M^ext_q",
+                        parents=[o["seed"], o["progress"]])
     p.add_argument("--mode", type=int, choices=[0, 1], required=True, help="q: 0 = M^ext_0 (clockwise), 1 = M^ext_1")
     p.add_argument("--init", default="normal",
-                   help="agent to start from (footnote 8), or 'none' for a fresh orthogonal init")
+                   help="agent to start from (footnote 8; default: the shipped normal agent), or 'none' for a "
+                        "fresh orthogonal init from --seed (how the shipped pi_0 / pi_1 were trained)")
     p.add_argument("--sets", default=None, metavar="FILE", help="default: the shipped sets")
-    p.add_argument("--critical-start-fraction", type=_fraction, default=0.0, metavar="F",
-                   help="fraction of starts drawn near the critical points (default 0: uniform on M^ext_q, DESIGN.md §6)")
+    p.add_argument("--critical-start-fraction", type=FRACTION, default=0.0, metavar="F",
+                   help="fraction of starts drawn near the critical points (default 0: uniform on M^ext_q, "
+                        "docs/METHOD.md §12)")
     _training_arguments(p, default_out=None)
     p.set_defaults(func=cmd_train_hybrid)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")
     csub = check.add_subparsers(dest="check_command", required=True, metavar="AGENT")
-    p = csub.add_parser("normal", help="canonical setting, no noise: fraction reaching p*, touching the obstacle")
+    p = csub.add_parser("normal", help="canonical setting, no noise: fraction reaching p*, touching the obstacle",
+                        parents=[o["seed"], o["json"]])
     p.add_argument("--agent", default="normal", help="shipped agent name or path (default: the shipped normal agent)")
-    p.add_argument("--episodes", type=int, default=300)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--episodes", type=POSITIVE_INT, default=300)
     p.set_defaults(func=cmd_check_normal)
 
-    p = sub.add_parser("evaluate", help="sample-and-hold closed-loop evaluation under measurement noise (App. B.4)")
-    p.add_argument("--layout", required=True, metavar="NAME|FILE")
-    p.add_argument("--agent", default="normal", help="shipped agent name or agent file")
-    p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI",
-                   help="square-wave noise of eq. 15 (repeatable; default: the paper's four settings)")
-    p.add_argument("--ics", default="paper", help="paper | circle:R:N[:PHASE] | grid:XMIN:XMAX:YMIN:YMAX:N | FILE")
-    p.add_argument("--setpoint", metavar="X,Y")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--substeps", type=int, default=10, help="event-detection chords per 50 ms hold")
-    p.add_argument("--json", metavar="PATH", help="full per-episode results")
+    p = sub.add_parser("evaluate", help="sample-and-hold closed-loop evaluation under measurement noise (App. B.4)",
+                       parents=[o["layout"], o["noise"], o["ics"], o["setpoint"], o["seed"], o["progress"]])
+    p.add_argument("--agent", default="normal", help="shipped agent name, agent file or hybrid spec (docs/CLI.md)")
+    p.add_argument("--substeps", type=POSITIVE_INT, default=10, help="event-detection chords per 50 ms hold")
+    p.add_argument("--json", metavar="PATH", help="full per-episode results (instead of the summary on stdout)")
     p.add_argument("--plot", metavar="PNG", help="trajectory panels, one per noise setting")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("arc", help="one hybrid episode: trajectory by active policy, q and lambda against time")
-    p.add_argument("--layout", required=True, metavar="NAME|FILE")
+    p = sub.add_parser("arc", help="one hybrid episode: trajectory by active policy, q and lambda against time",
+                       parents=[o["layout"], o["seed"]])
     p.add_argument("--agent", default="hybrid")
     p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
-    p.add_argument("--noise", default="0.2,0", metavar="EPS_P,EPS_XI")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", default="0.2,0", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0.2,0)")
     p.add_argument("--out", required=True, metavar="PNG")
     p.set_defaults(func=cmd_arc)
 
-    p = sub.add_parser("experiment", help="reproduce a paper figure with tables")
-    p.add_argument("name", choices=["fig3", "fig6"])
-    p.add_argument("--agent", action="append", help="agent(s) to run (default: normal)")
+    p = sub.add_parser("experiment", help="reproduce a paper figure with tables", parents=[o["seed"], o["progress"]])
+    p.add_argument("name", choices=sorted(EXPERIMENTS))
+    p.add_argument("--agent", action="append",
+                   help="agent(s) to run (repeatable; default: fig3 normal, fig6 normal and hybrid)")
     p.add_argument("--out", default="out", metavar="DIR")
-    p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_experiment)
 
-    p = sub.add_parser("select", help="choose (pi_0, pi_1) among candidates on validation layouts")
+    p = sub.add_parser("select", help="choose (pi_0, pi_1) among candidates on validation layouts",
+                       parents=[o["noise"], o["seed"], o["json"], o["progress"]])
     p.add_argument("--pi0", nargs="+", required=True, metavar="AGENT", help="pi_0 candidates (names or files)")
     p.add_argument("--pi1", nargs="+", required=True, metavar="AGENT", help="pi_1 candidates")
     p.add_argument("--layout", nargs="+", required=True, metavar="NAME|FILE",
                    help="validation layouts (keep the reported figure's layouts out); 'validation' and "
                         "'holdout' name the shipped random layouts")
     p.add_argument("--ics", default="circle:7:100", help="paper | circle:R:N[:PHASE] | grid:... | FILE")
-    p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI", help="default: the paper's four settings")
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets ('authors': theirs)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", metavar="PATH")
-    p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_select)
 
-    p = sub.add_parser("critical-points", help="Algorithm 1: critical points of an agent (canonical setting)")
+    p = sub.add_parser("critical-points", help="Algorithm 1: critical points of an agent (canonical setting)",
+                       parents=[o["seed"], o["progress"]])
     p.add_argument("--agent", default="normal")
     p.add_argument("--out", default="out/critical_points.npz", metavar="FILE")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--iterations", type=int, help="n_it (default 20, DESIGN.md §4)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--iterations", type=POSITIVE_INT, help="n_it (default 20, docs/METHOD.md §6)")
     p.set_defaults(func=cmd_critical_points)
-    p = sub.add_parser("partition", help="build the extended overlapping sets from critical points (Sec. 4.3)")
+    p = sub.add_parser("partition", help="build the extended overlapping sets from critical points (Sec. 4.3)",
+                       parents=[o["progress"]])
     p.add_argument("--critical", default=None, metavar="FILE", help="default: the shipped critical points")
     p.add_argument("--out", default="out/sets.npz", metavar="FILE")
     p.add_argument("--pure-svm", action="store_true",
                    help="the paper's pure SVM labels (default: the rough overlap S1-S3 is kept after smoothing)")
     p.add_argument("--s3-outside-obstacle", action="store_true",
                    help="stop the S3 band at the obstacle, as Sec. 4.3's text says (default: through it, as "
-                        "DESIGN.md §5 and the authors' released SVM have it)")
+                        "the authors' released SVM has it; docs/METHOD.md §7)")
     p.set_defaults(func=cmd_partition)
     sets_p = sub.add_parser("sets", help="inspect the extended overlapping sets")
     ssub = sets_p.add_subparsers(dest="sets_command", required=True, metavar="ACTION")
-    p = ssub.add_parser("show", help="draw M_0,l (blue), M_1,l (green), overlap (red), Voronoi boundaries")
-    p.add_argument("--layout", required=True, metavar="NAME|FILE")
-    p.add_argument("--setpoint", metavar="X,Y")
+    p = ssub.add_parser("show", help="draw M_0,l (blue), M_1,l (green), overlap (red), Voronoi boundaries",
+                        parents=[o["layout"], o["setpoint"]])
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
     p.add_argument("--out", required=True, metavar="PNG")
     p.set_defaults(func=cmd_sets_show)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")
-    p = bsub.add_parser("env", help="batched reset+step with images, env-steps/s")
+    p = bsub.add_parser("env", help="batched reset+step with images, env-steps/s", parents=[o["seed"], o["json"]])
     p.add_argument("--layout", default="paper-8")
-    p.add_argument("--batch-size", type=int, default=1024)
-    p.add_argument("--steps", type=int, default=200, help="steps per env in one timed rollout")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--batch-size", type=POSITIVE_INT, default=1024)
+    p.add_argument("--steps", type=POSITIVE_INT, default=200, help="steps per env in one timed rollout")
+    p.add_argument("--repeats", type=POSITIVE_INT, default=3)
     p.set_defaults(func=cmd_bench_env)
-    p = bsub.add_parser("train", help="end-to-end PPO loop with the paper config, env-steps/s")
-    p.add_argument("--updates", type=int, default=2, help="PPO updates timed after a warm-up update")
+    p = bsub.add_parser("train", help="end-to-end PPO loop with the paper config, env-steps/s",
+                        parents=[o["seed"], o["json"]])
+    p.add_argument("--updates", type=POSITIVE_INT, default=2, help="PPO updates timed after a warm-up update")
     p.add_argument("--config", default="paper", choices=["paper"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", metavar="PATH")
     p.set_defaults(func=cmd_bench_train)
-    p = bsub.add_parser("sets", help="set-membership queries per second (Sets.contains) on a layout")
+    p = bsub.add_parser("sets", help="set-membership queries per second (Sets.contains) on a layout",
+                        parents=[o["json"]])
     p.add_argument("--layout", default="paper-10")
-    p.add_argument("--batch", type=int, default=1_000_000)
-    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--batch", type=POSITIVE_INT, default=1_000_000)
     p.set_defaults(func=cmd_bench_sets)
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one line on stderr, like errors (no source location)."""
+    print(f"multihyrl: warning: {message}", file=sys.stderr if file is None else file)
+
+
+_NEGATIVE = re.compile(r"^-\.?\d[\d.eE+\-,]*$")
+
+
+def _valued_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Every option string, in any subcommand, that takes a value."""
+    found = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= _valued_options(sub)
+        elif action.option_strings and action.nargs != 0:
+            found |= set(action.option_strings)
+    return found
+
+
+def join_negative_values(argv: list[str], parser: argparse.ArgumentParser) -> list[str]:
+    """`--pose -3.5,0.3,0.2` as `--pose=-3.5,0.3,0.2`: argparse would read a value that starts
+    with '-' and holds a comma as an unknown option."""
+    valued, out = _valued_options(parser), []
+    for token in argv:
+        if out and out[-1] in valued and _NEGATIVE.match(token):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "func", None) is cmd_experiment and not args.agent:
-        args.agent = ["normal"]
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv), parser))
     _enable_compilation_cache()
+    warnings.showwarning = _show_warning
     try:
         args.func(args)
+    except TrainingInterrupted as exc:  # a requested stop, not an error: 128 + the signal, like a shell
+        print(f"multihyrl: {exc}", file=sys.stderr)
+        return exc.exit_code
     except MultiHyRLError as exc:
         print(f"multihyrl: error: {exc}", file=sys.stderr)
         return 2

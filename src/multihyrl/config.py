@@ -1,19 +1,48 @@
-"""Typed configuration: every constant of the environment (paper Sec. 3.1, DESIGN.md §1-3).
+"""Typed configuration: every constant of the environment (paper Sec. 3.1; docs/METHOD.md §1-4).
 
 No other module writes these numbers as literals; they read them from an `EnvConfig`.
 The dataclass is frozen (hashable), so it can be passed to `jax.jit` as a static argument.
+`config_from_dict` rebuilds any of the package's config dataclasses from its JSON form.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
+
+
+def _tuples(value):
+    """JSON lists back to the tuples a frozen config holds (recursively)."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def config_from_dict(cls: type, data: Mapping):
+    """A config dataclass from its `dataclasses.asdict` / JSON form.
+
+    Nested config dataclasses are rebuilt from their dicts, lists become tuples, missing
+    fields take their defaults; an unknown field is a `TypeError` naming it.
+    """
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise TypeError(f"{cls.__name__} has no field(s) {', '.join(unknown)}")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for name, value in data.items():
+        kind = hints.get(name)
+        if dataclasses.is_dataclass(kind) and isinstance(value, Mapping):
+            kwargs[name] = config_from_dict(kind, value)
+        else:
+            kwargs[name] = _tuples(value)
+    return cls(**kwargs)
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Constants of the bird's-eye-view environment (Sec. 3.1, eqs. 4-5; DESIGN.md §1-3)."""
+    """Constants of the bird's-eye-view environment (Sec. 3.1, eqs. 4-5; docs/METHOD.md §1-4)."""
 
     # Bird's-eye-view image (Sec. 3.1): w_bev x w_bev world square, n_res x n_res pixels.
     w_bev: float = 2.0
@@ -33,7 +62,7 @@ class EnvConfig:
     c3: float = 1.0
     c4: float = 5.0
     barrier_clamp: float = 1e-6
-    # Training start distribution (DESIGN.md §3): p ~ U([-start_box, start_box]^2) rejected
+    # Training start distribution (docs/METHOD.md §4): p ~ U([-start_box, start_box]^2) rejected
     # until |p - p_ob,i| > start_obstacle_factor * r_i, |p - p*| > start_setpoint_min_factor
     # * obstacle_radius and |p - p*| < start_setpoint_max; heading towards p* + U(-s, s).
     start_box: float = 9.0
@@ -72,4 +101,10 @@ PAPER = EnvConfig()
 """The `paper` configuration (training mode, as the authors trained)."""
 
 EVAL = PAPER.replace(terminate_on_collision=True, terminate_on_out_of_bounds=True)
-"""Evaluation mode: a collision or leaving the world ends the episode (DESIGN.md §7)."""
+"""Evaluation mode: a collision or leaving the world ends the episode (docs/METHOD.md §11)."""
+
+CANONICAL_OBSTACLE: tuple[float, float] = (-2.0, 0.0)
+"""The canonical setting (Sec. 4.2): one obstacle of radius `EnvConfig.obstacle_radius` here,
+p* at the origin. The `canonical` layout, Algorithm 1 and the partition all use it."""
+
+CANONICAL_SETPOINT: tuple[float, float] = (0.0, 0.0)

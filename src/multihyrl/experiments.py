@@ -7,22 +7,22 @@ and the command's settings.
 
 from __future__ import annotations
 
-import csv
-import json
 import time
 from pathlib import Path
 
-from . import layouts
+from . import layouts, report
 from .artifacts import ROOT, agent_path, load_policy
 from .errors import MultiHyRLError
-from .sim import (PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate,
-                  parse_ics, plot_evaluations)
+from .sim import PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate, plot_evaluations
+from .sim.evaluate import switch_counts
+from .sim.ics import for_layout
 
 
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
     pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
-    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37` (any part replaced: agent names or files, `sets=authors` for the authors' sets, and
+    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37` (any part replaced: agent names or files,
+    `sets=authors` for the authors' sets, and
     the jump map variant of `hybrid.supervisor.JUMP_MAPS`)."""
     from .hybrid.sets import load
     from .hybrid.supervisor import JUMP_MAPS, HybridController
@@ -45,6 +45,7 @@ def make_controller(agent: str):
 
 
 def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
+    """One row per (agent, layout, setting): outcome counts, success rate and means."""
     rows = []
     for ev in evaluations:
         for i, attack in enumerate(ev.attacks):
@@ -52,74 +53,84 @@ def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
             arr = ev.setting(i)
             row = {"agent": ev.agent, "layout": ev.layout.name, "eps_p": float(attack.eps_p),
                    "eps_xi": float(attack.eps_xi), **c,
-                   "success_rate": (c["reached"] + c["settled"]) / ev.n_starts,
-                   "mean_time": round(float(arr["time"].mean()), 3),
-                   "mean_final_distance": round(float(arr["final_distance"].mean()), 4),
-                   "mean_u_r_sign_changes": round(float(arr["u_r_sign_changes"].mean()), 2)}
-            for k in ("q_switches", "lambda_switches"):
-                if k in arr:
-                    row[f"mean_{k}"] = round(float(arr[k].mean()), 2)
+                   "success_rate": report.success_rate(c),
+                   "mean_time": round(float(arr.time.mean()), 3),
+                   "mean_final_distance": round(float(arr.final_distance.mean()), 4),
+                   "mean_u_r_sign_changes": round(float(arr.u_r_sign_changes.mean()), 2)}
+            for k in switch_counts(arr):
+                row[f"mean_{k}"] = round(float(arr.stats[k].mean()), 2)
             rows.append(row)
     return rows
 
 
-def write_tables(rows: list[dict], out: Path, stem: str) -> tuple[Path, Path]:
-    fields = list(rows[0])
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-    with open(out / f"{stem}.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-    lines = ["| " + " | ".join(fields) + " |", "|" + "---|" * len(fields)]
-    lines += ["| " + " | ".join(str(r.get(k, "")) for k in fields) + " |" for r in rows]
-    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    return out / f"{stem}.csv", out / f"{stem}.md"
-
-
 def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "paper", seed: int = 0,
-             out: str | Path, stem: str, record: bool = True) -> dict:
-    """Every agent x layout x noise setting; figure, tables and JSON under `out`."""
+             out: str | Path, stem: str, record: bool = True, title: str | None = None,
+             progress: bool = True) -> dict:
+    """Every agent x layout x noise setting; figure, tables and JSON under `out`. The progress
+    bar counts (layout, agent) evaluations; the first of each compiles."""
+    from tqdm import tqdm
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = SimConfig(record_trajectory=record)
     attacks = [SquareWave(*e) for e in noise]
     evaluations = []
     start = time.perf_counter()
-    for layout_name in layout_names:
+    cases = [(name, agent) for name in layout_names for agent in agents]
+    bar = tqdm(cases, desc=stem, unit="eval", disable=not progress)
+    for layout_name, agent in bar:
+        bar.set_postfix_str(f"{agent} on {layout_name}, {len(attacks)} settings")
         layout = layouts.load(layout_name)
-        starts = parse_ics(ics, layout.setpoint)
-        for agent in agents:
-            evaluations.append(evaluate(make_controller(agent), layout, attacks, starts, seed=seed, agent=agent,
-                                        cfg=cfg))
+        evaluations.append(evaluate(make_controller(agent), layout, attacks, for_layout(ics, layout), seed=seed,
+                                    agent=agent, cfg=cfg))
+    bar.close()
     seconds = time.perf_counter() - start
     rows = summary_rows(evaluations)
-    csv_path, md_path = write_tables(rows, out, stem)
+    csv_path, md_path = report.write_tables(rows, out, stem)
     fig = plot_evaluations(evaluations, out / f"{stem}.png",
-                           titles=[f"{ev.agent}, {ev.layout.name}" for ev in evaluations for _ in ev.attacks])
+                           titles=[f"{ev.agent}, {ev.layout.name}" for ev in evaluations for _ in ev.attacks],
+                           title=title)
     doc = {"experiment": stem, "agents": agents, "layouts": layout_names,
            "noise": [list(e) for e in noise], "ics": ics, "seed": seed, "seconds": seconds,
            "episodes": sum(ev.n_starts * len(ev.attacks) for ev in evaluations), "summary": rows,
            "results": [ev.to_json() for ev in evaluations]}
-    (out / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
-    return {"figure": str(fig), "table": str(md_path), "csv": str(csv_path), "seconds": seconds,
+    report.write_json(doc, out / f"{stem}.json")
+    return {"figure": str(fig), "table": str(md_path), "csv": str(csv_path), "json": str(out / f"{stem}.json"),
+            "seconds": seconds,
             "episodes": doc["episodes"], "rows": rows}
 
 
-def fig3(out: str | Path, agent: str = "normal", seed: int = 0) -> dict:
+def experiment(default_agents: tuple[str, ...]):
+    """Register a figure as `multihyrl experiment NAME` with the agents it runs by default."""
+
+    def register(fn):
+        fn.default_agents = default_agents
+        EXPERIMENTS[fn.__name__] = fn
+        return fn
+
+    return register
+
+
+EXPERIMENTS: dict = {}
+"""`multihyrl experiment` entries by name: fn(out, agents=..., seed=..., progress=...) -> result dict."""
+
+
+@experiment(default_agents=("normal",))
+def fig3(out: str | Path, agents: tuple[str, ...] = ("normal",), seed: int = 0, progress: bool = True) -> dict:
     """Fig. 3: the normal agent on `paper-4` without noise and with position noise eps_p = 0.2."""
-    return run_grid([agent], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], seed=seed, out=out, stem="fig3")
+    return run_grid(list(agents), ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], seed=seed, out=out, stem="fig3",
+                    progress=progress,
+                    title="Fig. 3: one policy on paper-4, without noise and under position noise (eq. 15)")
 
 
-def fig6(out: str | Path, agents: tuple[str, ...] = ("normal",), seed: int = 0) -> dict:
-    """Fig. 6: `paper-8` and `paper-10` under the four noise settings of Sec. 5."""
-    return run_grid(list(agents), ["paper-8", "paper-10"], PAPER_NOISE, seed=seed, out=out, stem="fig6")
-
-
-def _failures(ev: Evaluation) -> dict[str, int]:
-    """Episodes of `ev` that are neither reached nor settled, by outcome (DESIGN.md §7)."""
-    c = {k: sum(ev.counts(i)[k] for i in range(len(ev.attacks))) for k in ("stuck", "collision", "out_of_bounds")}
-    return {"failures": sum(c.values()), **c}
+@experiment(default_agents=("normal", "hybrid"))
+def fig6(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: int = 0,
+         progress: bool = True) -> dict:
+    """Fig. 6: the normal agent and MultiHyRL on `paper-8` and `paper-10` under the four noise
+    settings of Sec. 5."""
+    return run_grid(list(agents), ["paper-8", "paper-10"], PAPER_NOISE, seed=seed, out=out, stem="fig6",
+                    progress=progress,
+                    title="Fig. 6: the paper's four noise settings (eq. 15) on paper-8 and paper-10, 100 starts each")
 
 
 LAYOUT_GROUPS = ("validation", "holdout")  # shipped random layouts, artifacts/layouts/README.md
@@ -134,7 +145,8 @@ def expand_layouts(names: list[str]) -> list[str]:
 
 
 def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noise=PAPER_NOISE, *,
-                  ics: str = "circle:7:100", seed: int = 0, sets: str | None = None, progress: bool = True) -> list[dict]:
+                  ics: str = "circle:7:100", seed: int = 0, sets: str | None = None,
+                  progress: bool = True) -> list[dict]:
     """Model selection of (pi_0, pi_1) on *validation* layouts: every pair under the hybrid
     supervisor (Sec. 4.5), every layout x noise setting; rows sorted best first (fewest failures,
     then fewest collisions). Keep the layouts of the reported figure out of `layout_names`, or
@@ -164,8 +176,8 @@ def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noi
         row = {"pi0": a, "pi1": b, "failures": 0, "stuck": 0, "collision": 0, "out_of_bounds": 0,
                "pi0_sha256": sha[a], "pi1_sha256": sha[b]}
         for layout, name in cases:
-            ev = evaluate(controller, layout, attacks, parse_ics(ics, layout.setpoint), seed=seed, agent="candidate")
-            f = _failures(ev)
+            ev = evaluate(controller, layout, attacks, for_layout(ics, layout), seed=seed, agent="candidate")
+            f = report.failure_totals(ev.setting(i).outcome for i in range(len(attacks)))
             row[f"failures:{name}"] = f["failures"]
             for k in ("failures", "stuck", "collision", "out_of_bounds"):
                 row[k] += f[k]

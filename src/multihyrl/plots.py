@@ -1,4 +1,5 @@
-"""Figures: layouts with the image footprint, and an RGB rasteriser for `render()`.
+"""Figures: layouts with the image footprint, trajectories, sets, critical points, hybrid arcs,
+and an RGB rasteriser for `render()`. Every figure has a title, axes in metres and a legend.
 
 Matplotlib is imported lazily (the Agg backend), so nothing here slows down the hot paths.
 """
@@ -11,6 +12,12 @@ import numpy as np
 
 from .config import PAPER, EnvConfig
 from .layouts import Layout
+from .types import EpisodeOutcome
+
+
+def plural(n: int, noun: str) -> str:
+    """'1 obstacle', '2 obstacles' ('switch' -> 'switches')."""
+    return f"{n} {noun}{'' if n == 1 else ('es' if noun.endswith(('s', 'sh', 'ch', 'x')) else 's')}"
 
 
 def _pyplot():
@@ -22,10 +29,11 @@ def _pyplot():
     return plt
 
 
-def save_figure(fig, out: str | Path, dpi: int = 110) -> Path:
-    """tight_layout, create the folder, write the PNG, close the figure."""
+def save_figure(fig, out: str | Path, dpi: int = 110, tight: bool = True) -> Path:
+    """tight_layout (unless the caller laid it out), create the folder, write the PNG, close the figure."""
     plt = _pyplot()
-    fig.tight_layout()
+    if tight:
+        fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)
@@ -86,8 +94,9 @@ def plot_layout(layout: Layout, setpoint, pose, out: str | Path, config: EnvConf
     ax.plot(square[:, 0], square[:, 1], color="gold", lw=1.5, zorder=4)
     ax.arrow(p[0], p[1], 0.6 * np.cos(theta), 0.6 * np.sin(theta), width=0.06, color="darkorange", zorder=6)
     b = config.world_bound
-    ax.set(xlim=(-b, b), ylim=(-b, b), aspect="equal", xlabel="x", ylabel="y",
-           title=f"{layout.name}: {layout.n_obstacles} obstacles, p* = ({setpoint[0]:g}, {setpoint[1]:g})")
+    ax.set(xlim=(-b, b), ylim=(-b, b), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+           title=f"{layout.name}: {plural(layout.n_obstacles, 'obstacle')}, "
+                 f"p* = ({setpoint[0]:g}, {setpoint[1]:g})")
     ax.grid(alpha=0.3)
     ax_img.imshow(np.asarray(image), origin="lower", cmap="gray_r", extent=(-h, h, -h, h), vmin=0, vmax=1)
     ax_img.set(xlabel="body x (forward)", ylabel="body y (left)",
@@ -116,8 +125,8 @@ def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = 
     ax.scatter(cp[:, 0], cp[:, 1], s=14, color="k", marker="D", label=f"critical points ({len(cp)})", zorder=4)
     sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, len(history) - 1))
     fig.colorbar(sm, ax=ax, label="iteration")
-    ax.set(xlim=(-6, 1), ylim=(-2, 2), aspect="equal", xlabel="x", ylabel="y",
-           title="Algorithm 1: divergent pairs' points by iteration")
+    ax.set(xlim=(-6, 1), ylim=(-2, 2), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+           title="Algorithm 1 in the canonical setting: points of divergent pairs by iteration")
     ax.legend(loc="upper right", fontsize=8)
     return save_figure(fig, out)
 
@@ -145,9 +154,118 @@ def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float
         ax.contour(gx, gy, nearest.reshape(gx.shape), levels=np.arange(layout.n_obstacles) + 0.5, colors="k",
                    linewidths=0.8)
     draw_obstacles(ax, layout, setpoint, numbers=True)
-    ax.set(xlim=(-extent, extent), ylim=(-extent, extent), aspect="equal",
-           title=f"{layout.name}: M_0,l (blue), M_1,l (green), overlap (red)")
+    from matplotlib.patches import Patch
+
+    ax.legend(handles=[Patch(color=(0.55, 0.7, 1.0), label="M^ext_0,l only"),
+                       Patch(color=(0.55, 0.9, 0.55), label="M^ext_1,l only"),
+                       Patch(color=(1.0, 0.5, 0.5), label="overlap"),
+                       Patch(color="0.5", label="obstacle l"), Patch(color="red", label="p*")],
+              loc="lower left", fontsize=7, framealpha=0.9)
+    ax.set(xlim=(-extent, extent), ylim=(-extent, extent), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+           title=f"{layout.name}: the extended sets of each point's nearest obstacle l\n"
+                 "(black lines: Voronoi boundaries)")
     return save_figure(fig, out)
+
+
+OUTCOME_COLOURS = {EpisodeOutcome.REACHED: "0.35", EpisodeOutcome.SETTLED: "tab:olive",
+                   EpisodeOutcome.STUCK: "tab:orange", EpisodeOutcome.COLLISION: "tab:red",
+                   EpisodeOutcome.OUT_OF_BOUNDS: "tab:purple"}
+"""Trajectory colour by outcome (memoryless agents)."""
+
+MODE_COLOURS = ("tab:blue", "tab:green")
+"""Trajectory colour by the active policy pi_q of a hybrid agent (q = 0, 1)."""
+
+
+def attack_text(attack) -> str:
+    """`eps_p = 0.2, eps_xi = 0` for the square wave of eq. 15, `kind: eps_p = ...` for other
+    attacks with those magnitudes, else the attack's label."""
+    from .sim.noise import SquareWave
+
+    if hasattr(attack, "eps_p") and hasattr(attack, "eps_xi"):
+        text = f"eps_p = {float(attack.eps_p):g}, eps_xi = {float(attack.eps_xi):g}"
+        return text if isinstance(attack, SquareWave) else f"{type(attack).__name__}: {text}"
+    return attack.label
+
+
+def _segments(trace_position, upto: int):
+    """(k, 2, 2) line segments of a (K + 1, 2) trajectory's first `upto` holds."""
+    p = trace_position[: upto + 1]
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def draw_trajectories(ax, episodes, dt: float) -> None:
+    """Every episode's trajectory: a hybrid agent's segments by the active q (`MODE_COLOURS`),
+    a memoryless agent's whole path by its outcome (`OUTCOME_COLOURS`); x at starts, o at ends."""
+    from matplotlib.collections import LineCollection
+
+    by_mode = "q_switches" in episodes.stats
+    segments, colours = [], []
+    for j in range(len(episodes.outcome)):
+        k_end = max(1, min(int(np.ceil(float(episodes.time[j]) / dt)), episodes.trace.position.shape[1] - 1))
+        seg = _segments(episodes.trace.position[j], k_end)
+        segments.append(seg)
+        if by_mode:
+            colours += [MODE_COLOURS[int(q)] for q in episodes.trace.logic.q[j][:k_end]]
+        else:
+            colours += [OUTCOME_COLOURS[EpisodeOutcome(int(episodes.outcome[j]))]] * len(seg)
+    ax.add_collection(LineCollection(np.concatenate(segments), colors=colours, linewidths=0.7, zorder=3))
+    ax.plot(episodes.start[:, 0], episodes.start[:, 1], "x", color="k", ms=3, zorder=4)
+    ax.plot(episodes.final_position[:, 0], episodes.final_position[:, 1], "o", mfc="none", color="k", ms=3,
+            zorder=4)
+
+
+def _legend_handles(hybrid: bool, memoryless: bool):
+    from matplotlib.lines import Line2D
+
+    plt = _pyplot()
+    handles = [Line2D([], [], ls="", marker="x", color="k", label="start"),
+               Line2D([], [], ls="", marker="o", mfc="none", color="k", label="end"),
+               plt.Circle((0, 0), 1, color="0.5", label="obstacle"),
+               Line2D([], [], ls="", marker="*", color="red", ms=10, label="p*")]
+    if hybrid:
+        handles += [Line2D([], [], color=c, label=f"hybrid: pi_{q} active") for q, c in enumerate(MODE_COLOURS)]
+    if memoryless:
+        handles += [Line2D([], [], color=c, label=f"policy: {o.label}") for o, c in OUTCOME_COLOURS.items()]
+    return handles
+
+
+def plot_evaluations(evaluations, out: str | Path, titles: list[str] | None = None, ncols: int | None = None,
+                     title: str | None = None) -> Path:
+    """Trajectory panels in the style of Figs. 3 and 6: one panel per (evaluation, setting), with
+    every outcome class counted in its title and one legend for the figure."""
+    plt = _pyplot()
+    panels = [(ev, i) for ev in evaluations for i in range(len(ev.attacks))]
+    ncols = ncols or len(evaluations[0].attacks)
+    nrows = int(np.ceil(len(panels) / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.8 * ncols, 4.2 * nrows + 0.9), squeeze=False)
+    kinds = set()
+    for n, (ev, i) in enumerate(panels):
+        ax = axes[n // ncols][n % ncols]
+        arr = ev.setting(i)
+        if arr.trace is None:
+            raise ValueError("plotting needs trajectories: evaluate with SimConfig(record_trajectory=True)")
+        kinds.add("q_switches" in arr.stats)
+        draw_obstacles(ax, ev.layout, ev.layout.setpoint)
+        draw_trajectories(ax, arr, PAPER.dt)
+        c = ev.counts(i)
+        label = titles[n] if titles else f"{ev.agent}, {ev.layout.name}"
+        ax.set_title(f"{label}; {attack_text(ev.attacks[i])}\nreached {c['reached']}, settled {c['settled']}, "
+                     f"stuck {c['stuck']}, collision {c['collision']}, out_of_bounds {c['out_of_bounds']}",
+                     fontsize=7)
+        ax.set(xlim=(-8, 8), ylim=(-8, 8), aspect="equal")
+        ax.set_xlabel("x [m]", fontsize=7)
+        ax.set_ylabel("y [m]", fontsize=7)
+        ax.tick_params(labelsize=6)
+    for n in range(len(panels), nrows * ncols):
+        axes[n // ncols][n % ncols].axis("off")
+    handles = _legend_handles(True in kinds, False in kinds)
+    columns = min(len(handles), 2 * ncols + 1)
+    fig.legend(handles=handles, loc="lower center", ncol=columns, fontsize=7, frameon=False)
+    fig.suptitle(title or "Closed-loop trajectories under observation noise (sample-and-hold, App. B.4)",
+                 fontsize=10)
+    legend_inches = 0.22 * int(np.ceil(len(handles) / columns)) + 0.1
+    fig.tight_layout(rect=(0, legend_inches / fig.get_figheight(), 1, 0.98), h_pad=1.5)
+    return save_figure(fig, out, tight=False)
 
 
 def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> Path:
@@ -155,29 +273,27 @@ def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> 
     and q(t, j), lambda(t, j) against time (the value after each sample's jump)."""
     plt = _pyplot()
     arr = ev.setting(setting)
-    if "logic_trace" not in arr:
+    if arr.trace is None or "q_switches" not in arr.stats:
         raise ValueError("plotting a hybrid arc needs a hybrid controller and record_trajectory=True")
-    traj = arr["trajectory"][episode]
-    q = arr["logic_trace"]["q"][episode]
-    lam = arr["logic_trace"]["lambda"][episode]
-    dt = 0.05
-    k_end = int(np.ceil(float(arr["time"][episode]) / dt))
-    fig = plt.figure(figsize=(11, 4.6))
+    q = arr.trace.logic.q[episode]
+    lam = arr.trace.logic.lam[episode]
+    dt = PAPER.dt
+    k_end = int(np.ceil(float(arr.time[episode]) / dt))
+    fig = plt.figure(figsize=(11, 4.8))
     ax = fig.add_subplot(1, 2, 1)
     draw_obstacles(ax, ev.layout, ev.layout.setpoint, numbers=True)
-    for k in range(min(k_end, len(q))):
-        ax.plot(traj[k:k + 2, 0], traj[k:k + 2, 1], color="tab:blue" if q[k] == 0 else "tab:green", lw=1.6)
-    ax.plot(*traj[0], "x", color="k")
-    ax.plot(*arr["final_position"][episode], "o", mfc="none", color="k")
-    ax.set(xlim=(-8, 8), ylim=(-8, 8), aspect="equal",
-           title=f"{ev.agent} on {ev.layout.name}, {ev.attacks[setting].label}: "
-                 f"{['running', 'reached', 'settled', 'stuck', 'collision', 'out of bounds'][int(arr['outcome'][episode])]}"
-                 "\npi_0 (q = 0) blue, pi_1 (q = 1) green")
+    import jax
+
+    draw_trajectories(ax, jax.tree_util.tree_map(lambda x: x[episode:episode + 1], arr), dt)
+    ax.legend(handles=_legend_handles(True, False), fontsize=7, loc="lower left")
+    ax.set(xlim=(-8, 8), ylim=(-8, 8), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+           title=f"{ev.agent} on {ev.layout.name}, {attack_text(ev.attacks[setting])}: "
+                 f"{EpisodeOutcome(int(arr.outcome[episode])).label}")
     t = dt * np.arange(min(k_end, len(q)))
     ax1 = fig.add_subplot(2, 2, 2)
     ax1.step(t, q[:len(t)], where="post")
-    ax1.set(ylabel="q", yticks=[0, 1], title=f"{int(arr['q_switches'][episode])} q switches, "
-                                             f"{int(arr['lambda_switches'][episode])} lambda switches")
+    qs, ls = int(arr.stats["q_switches"][episode]), int(arr.stats["lambda_switches"][episode])
+    ax1.set(ylabel="q", yticks=[0, 1], title=f"{plural(qs, 'q switch')}, {plural(ls, 'lambda switch')}")
     ax2 = fig.add_subplot(2, 2, 4, sharex=ax1)
     ax2.step(t, lam[:len(t)] + 1, where="post", color="tab:red")
     ax2.set(ylabel="lambda (obstacle)", xlabel="t [s]", yticks=range(1, ev.layout.n_obstacles + 1))

@@ -7,9 +7,10 @@ The same code serves training (PPO), the critical-point search and batched evalu
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,8 +22,10 @@ from .observation import error_vector, render_image
 from .reward import boundary_distance, reward_terms
 
 
-class Outcome(IntEnum):
-    """Why a step ended an episode (0 = it did not). Kept apart, never merged."""
+class StepEnd(IntEnum):
+    """Why a step of the functional environment ended its episode (0 = it did not), as
+    `info["outcome"]`. Whole evaluation episodes are classified by `types.EpisodeOutcome`,
+    which also tells settled from stuck at the horizon."""
 
     RUNNING = 0
     REACHED = 1
@@ -71,7 +74,7 @@ def get_obs(state: EnvState, params: EnvParams, config: EnvConfig = PAPER) -> Ob
 
 
 def valid_start(position, params: EnvParams, config: EnvConfig = PAPER):
-    """The acceptance test of the training start distribution (DESIGN.md §3)."""
+    """The acceptance test of the training start distribution (docs/METHOD.md §4.2)."""
     gap = jnp.linalg.norm(params.layout.centres_at(0.0) - position[..., None, :], axis=-1)
     far_from_obstacles = jnp.all(gap > config.start_obstacle_factor * jnp.asarray(params.layout.radii), axis=-1)
     to_goal = jnp.linalg.norm(position - params.setpoint, axis=-1)
@@ -80,9 +83,9 @@ def valid_start(position, params: EnvParams, config: EnvConfig = PAPER):
 
 
 def sample_start(key, params: EnvParams, config: EnvConfig = PAPER):
-    """The training start distribution (DESIGN.md §3): (position, heading).
+    """The training start distribution (docs/METHOD.md §4.2): (position, heading).
 
-    DESIGN.md states it as p ~ U([-9, 9]^2) rejected until 2 r < |p - p*| < 6 and
+    The authors drew it as p ~ U([-9, 9]^2) rejected until 2 r < |p - p*| < 6 and
     |p - p_ob,i| > 1.1 r_i. The accepted set is the annulus 2 r < |p - p*| < 6 minus the box's
     outside and the obstacle discs, so we draw uniformly on the annulus (area-uniform radius)
     and reject only the box and the obstacles: the same distribution, with a ~95% acceptance
@@ -161,7 +164,7 @@ def transition(state: EnvState, action, params: EnvParams, config: EnvConfig = P
     truncated = horizon & ~terminated
     outcome = jnp.select(
         [reached, collision & config.terminate_on_collision, out & config.terminate_on_out_of_bounds, horizon],
-        [Outcome.REACHED, Outcome.COLLISION, Outcome.OUT_OF_BOUNDS, Outcome.HORIZON], Outcome.RUNNING)
+        [StepEnd.REACHED, StepEnd.COLLISION, StepEnd.OUT_OF_BOUNDS, StepEnd.HORIZON], StepEnd.RUNNING)
     info = {"outcome": outcome.astype(jnp.int32), "collision": collision, "out_of_bounds": out, "reached": reached}
     return EnvState(position, heading, step), rew, terminated, truncated, info
 

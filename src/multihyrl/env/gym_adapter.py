@@ -35,8 +35,8 @@ class BirdsEyeViewEnv(gym.Env):
         n = config.n_res
         self.observation_space = spaces.Dict({
             "image": spaces.Box(0, 1, shape=(1, n, n), dtype=np.uint8),
-            "vector": spaces.Box(np.array([0.0, -np.pi], np.float32), np.array([np.inf, np.pi], np.float32),
-                                 dtype=np.float32),
+            "vector": spaces.Box(np.array([0.0, -np.pi], np.float32),
+                                 np.array([max_setpoint_distance(config), np.pi], np.float32), dtype=np.float32),
         })
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._reset = jax.jit(lambda key: initial_state(key, self.params, config))
@@ -73,7 +73,15 @@ class BirdsEyeViewEnv(gym.Env):
         return render_rgb(self.layout, np.asarray(self.params.setpoint), state, self.config)
 
 
+def max_setpoint_distance(config: EnvConfig = PAPER) -> float:
+    """A finite bound on e_p = |p - p*|: both start inside the world box (at most 2 sqrt(2) b
+    apart), and the speed |u_v| <= 1 moves the vehicle at most horizon * dt in an episode."""
+    return 2 * np.sqrt(2) * config.world_bound + config.horizon * config.dt
+
+
 def register() -> None:
-    """Register `MultiHyRL/BirdsEyeView-v0` with Gymnasium (idempotent)."""
+    """Register `MultiHyRL/BirdsEyeView-v0` with Gymnasium (idempotent). The env truncates at
+    `EnvConfig.horizon` itself; the spec says so too."""
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="multihyrl.env.gym_adapter:BirdsEyeViewEnv")
+        gym.register(id=ENV_ID, entry_point="multihyrl.env.gym_adapter:BirdsEyeViewEnv",
+                     max_episode_steps=PAPER.horizon)

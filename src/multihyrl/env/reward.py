@@ -1,4 +1,4 @@
-"""Reward of eq. 5 with its barrier function, per step (every term times dt, DESIGN.md §2)."""
+"""Reward of eq. 5 with its barrier function, per step (every term times dt, docs/METHOD.md §3)."""
 
 from __future__ import annotations
 

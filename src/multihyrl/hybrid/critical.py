@@ -1,4 +1,4 @@
-"""Critical points of a policy (Sec. 4.2, App. B.1, Algorithms 1-2; DESIGN.md §4).
+"""Critical points of a policy (Sec. 4.2, App. B.1, Algorithms 1-2; docs/METHOD.md §6).
 
 A point is (potentially) critical when two starts placed symmetrically around it, at most
 delta away, evolve in divergent directions under the deterministic policy. Starts are
@@ -23,6 +23,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +36,7 @@ from ..config import PAPER, EnvConfig
 
 @dataclass(frozen=True)
 class CriticalConfig:
-    """Algorithm 1's parameters as the authors ran it (DESIGN.md §4)."""
+    """Algorithm 1's parameters as the authors ran it (docs/METHOD.md §6)."""
 
     x_range: tuple[float, float] = (-5.0, -2.5)
     y_range: tuple[float, float] = (-1.0, 1.0)
@@ -64,6 +65,9 @@ class CriticalConfig:
         return dataclasses.replace(self, **changes)
 
 
+CRITICAL_FORMAT = "multihyrl-critical-points/1"
+
+
 def symmetric_pairs(key, centres, delta: float, n_rp: int):
     """Algorithm 2, n_rp times per centre: nu ~ U(-delta, delta)^2, z1 = z_c + nu, z2 = z_c - nu.
 
@@ -80,6 +84,16 @@ def divergence(traj1, traj2, dt):
     return jnp.sum(jnp.maximum(gap - gap[0], 0.0), axis=0) * dt
 
 
+class PairRollout(NamedTuple):
+    """The carry of `_pair_divergence`: both starts of P pairs rolled out together."""
+
+    step: jax.Array  # () int32
+    position: jax.Array  # (2P, 2): first starts, then their mirror images
+    heading: jax.Array  # (2P,)
+    divergence: jax.Array  # (P,): the running sum of max(|phi1 - phi2| - |phi1(0) - phi2(0)|, 0) dt
+    invalid: jax.Array  # (P,) bool: a start of the pair collided or left the world
+
+
 def _pair_divergence(policy, params: E.EnvParams, env: EnvConfig, z1, z2, dt, n_steps):
     """Roll both starts of every pair out together; divergence and validity per pair.
 
@@ -90,20 +104,20 @@ def _pair_divergence(policy, params: E.EnvParams, env: EnvConfig, z1, z2, dt, n_
     n = z1.shape[0]
     d0 = jnp.linalg.norm(z1 - z2, axis=-1)
 
-    def body(carry):
-        k, pos, head, div, bad = carry
-        vector = E.error_vector(params.setpoint, pos, head)
-        image_t = E.render_image_batch_last(params.layout, pos, head, 0.0, env)
+    def body(c: PairRollout) -> PairRollout:
+        vector = E.error_vector(params.setpoint, c.position, c.heading)
+        image_t = E.render_image_batch_last(params.layout, c.position, c.heading, 0.0, env)
         action = policy.act_batch_last(image_t, vector)
-        pos, head = E.integrate(pos, head, action, dt)
+        pos, head = E.integrate(c.position, c.heading, action, dt)
         hit = (E.boundary_distance(params.layout, pos) <= 0) | jnp.any(jnp.abs(pos) > env.world_bound, axis=-1)
         gap = jnp.linalg.norm(pos[:n] - pos[n:], axis=-1)
-        return k + 1, pos, head, div + jnp.maximum(gap - d0, 0.0) * dt, bad | hit[:n] | hit[n:]
+        return PairRollout(c.step + 1, pos, head, c.divergence + jnp.maximum(gap - d0, 0.0) * dt,
+                           c.invalid | hit[:n] | hit[n:])
 
-    init = (jnp.int32(0), starts, heading, jnp.zeros(n), E.boundary_distance(params.layout, z1) <= 0)
-    init = init[:4] + (init[4] | (E.boundary_distance(params.layout, z2) <= 0),)
-    _, _, _, div, bad = jax.lax.while_loop(lambda c: c[0] < n_steps, body, init)
-    return div, ~bad
+    start_inside = (E.boundary_distance(params.layout, z1) <= 0) | (E.boundary_distance(params.layout, z2) <= 0)
+    init = PairRollout(jnp.int32(0), starts, heading, jnp.zeros(n), start_inside)
+    final = jax.lax.while_loop(lambda c: c.step < n_steps, body, init)
+    return final.divergence, ~final.invalid
 
 
 _pair_divergence_jit = jax.jit(_pair_divergence, static_argnames=("env",))
@@ -164,7 +178,8 @@ def save_critical_points(result: dict, path, agent: str = "") -> Path:
     """`FILE.npz` (critical points, per-iteration found points) + `FILE.json` (config, seed,
     agent and its hash, per-iteration statistics)."""
     from ..artifacts import agent_path
-    from ..learning.checkpoint import git_commit, read_sidecar
+    from ..files import seal
+    from ..learning.checkpoint import git_commit, params_hash, read_sidecar
 
     path = Path(path).with_suffix(".npz")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -173,10 +188,11 @@ def save_critical_points(result: dict, path, agent: str = "") -> Path:
         arrays[f"found_{h['iteration']:02d}"] = np.asarray(h["found"], np.float32).reshape(-1, 2)
     np.savez_compressed(path, **arrays)
     sha = read_sidecar(agent_path(agent)).get("params_sha256") if agent else None
-    info = {"format": "multihyrl-critical-points/1", "agent": str(agent), "agent_sha256": sha,
+    info = {"format": CRITICAL_FORMAT, "sha256": params_hash(arrays), "agent": str(agent), "agent_sha256": sha,
             "seed": result["seed"], "config": json.loads(json.dumps(result["config"])),
             "seconds": result.get("seconds"), "git_commit": git_commit(),
             "history": [{k: v for k, v in h.items() if k not in ("centres", "found")} for h in result["history"]]}
+    info = seal(json.loads(json.dumps(info)))
     path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
     return path
 
@@ -185,13 +201,18 @@ def load_critical_points(path=None) -> dict:
     """Critical points saved by `save_critical_points` (default: the shipped ones)."""
     from ..artifacts import ROOT
     from ..errors import CheckpointError
+    from ..files import check_seal, read_json, read_npz
+    from ..learning.checkpoint import params_hash
 
-    path = Path(path) if path is not None else ROOT / "sets" / "critical_points.npz"
-    path = path.with_suffix(".npz")
-    try:
-        info = json.loads(path.with_suffix(".json").read_text())
-        with np.load(path) as data:
-            points = data["critical_points"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"cannot read critical points '{path}' ({exc})") from None
+    path = (Path(path) if path is not None else ROOT / "sets" / "critical_points.npz").with_suffix(".npz")
+    info = read_json(path.with_suffix(".json"), "critical-points sidecar")
+    arrays = read_npz(path, "critical-points")
+    if info.get("format") != CRITICAL_FORMAT:
+        raise CheckpointError(f"'{path}': unknown format {info.get('format')!r}, expected {CRITICAL_FORMAT!r}")
+    check_seal(info, path.with_suffix(".json"))
+    if params_hash(arrays) != info.get("sha256"):
+        raise CheckpointError(f"'{path}' does not match its sidecar's hash (corrupt or replaced)")
+    points = arrays.get("critical_points")
+    if points is None or points.ndim != 2 or points.shape[1] != 2 or not np.all(np.isfinite(points)):
+        raise CheckpointError(f"'{path}' holds no finite (K, 2) critical_points array")
     return {**info, "critical_points": points}

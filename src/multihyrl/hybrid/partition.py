@@ -1,4 +1,4 @@
-"""Partition of the canonical setting into overlapping sets (Sec. 4.3; DESIGN.md §5).
+"""Partition of the canonical setting into overlapping sets (Sec. 4.3; docs/METHOD.md §7).
 
 Labels: 2 = overlap M0 ∩ M1 (regions S1-S3), 0 = M0 only (S4, above the centre line),
 1 = M1 only (S5, below). M^ext_q = {label in {q, 2}}.
@@ -8,7 +8,7 @@ Labels: 2 = overlap M0 ∩ M1 (regions S1-S3), 0 = M0 only (S4, above the centre
   hull's vertices.
 - S2: |p - p*| < c5 with c5 = min(2, distance from p* to the obstacle boundary).
 - S3: |p_y - y_c(p_x)| < c6 = 0.2, y_c the quadratic through p_c, the obstacle centre and p*.
-  The band runs through the obstacle, as DESIGN.md §5 states it and as the authors' released
+  The band runs through the obstacle, as docs/METHOD.md §7.4 explains and as the authors' released
   SVM has it (36 of its overlap support vectors lie inside the obstacle). Sec. 4.3's text adds
   "and not inside the obstacle"; that matters because h^trans (B.2) shrinks the world around a
   far obstacle, mapping points up to ~0.8 behind it (from p*) into the canonical obstacle,
@@ -36,14 +36,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..config import CANONICAL_OBSTACLE, CANONICAL_SETPOINT, PAPER
+
 
 @dataclass(frozen=True)
 class PartitionConfig:
-    """DESIGN.md §5's constants, the canonical setting, and the cache grid."""
+    """The partition's constants (docs/METHOD.md §7), the canonical setting, and the cache grid."""
 
-    obstacle: tuple[float, float] = (-2.0, 0.0)
-    obstacle_radius: float = 0.5
-    setpoint: tuple[float, float] = (0.0, 0.0)
+    obstacle: tuple[float, float] = CANONICAL_OBSTACLE
+    obstacle_radius: float = PAPER.obstacle_radius
+    setpoint: tuple[float, float] = CANONICAL_SETPOINT
     rho: float = 0.5
     dilation_angles: int = 100
     c5_max: float = 2.0
@@ -211,17 +213,27 @@ def overlap_disc_radius(labels: np.ndarray, cfg: PartitionConfig) -> float:
 
 def build(critical_points: np.ndarray, cfg: PartitionConfig = PartitionConfig(), progress: bool = True) -> dict:
     """Everything `multihyrl partition` computes: labels, SVM, cache grid, statistics."""
+    import sys
     import time
 
     t0 = time.perf_counter()
+
+    def stage(text: str) -> None:
+        if progress:
+            print(f"partition [{time.perf_counter() - t0:5.1f} s] {text}", file=sys.stderr, flush=True)
+
+    stage(f"rough labels S1-S5 on the {cfg.grid} x {cfg.grid} training grid")
     hull, p_c = smoothed_hull(critical_points, cfg)
     line = centre_line(p_c, cfg)
     pts = training_grid(cfg)
     rough = rough_labels(pts, hull, line, cfg)
+    stage("fitting the RBF SVM")
     svm = fit_svm(pts, rough, cfg)
     arrays = svm_arrays(svm)
     fitted = svm_predict(arrays, pts)  # the SVM alone, for its accuracy
+    stage(f"SVM labels on the {cfg.cache_resolution:g} cache grid over [-{cfg.cache_extent:g}, {cfg.cache_extent:g}]^2")
     cache = label_cache(arrays, hull, line, cfg, progress)
+    stage("overlap statistics")
     stats = {"critical_points": int(len(critical_points)), "support_vectors": int(len(arrays["support_vectors"])),
              "n_support": arrays["n_support"].tolist(), "training_accuracy": float(np.mean(fitted == rough)),
              "training_label_counts": np.bincount(rough, minlength=3).tolist(),

@@ -1,9 +1,9 @@
-"""Training pi_0 and pi_1 (Sec. 4.4; DESIGN.md §6): the canonical task restricted to M^ext_q.
+"""Training pi_0 and pi_1 (Sec. 4.4; docs/METHOD.md §12): the canonical task restricted to M^ext_q.
 
 Z \\ M^ext_q joins the collision set: in the barrier of eq. 5 the clearance d becomes
 min(distance to the obstacle boundary, distance to the boundary of M^ext_q) inside the set
 and 0 outside it. Episodes start inside M^ext_q within 2 w_bev of the obstacle (and satisfy
-DESIGN.md §3's other start conditions); heading towards p* plus U(-pi/2, pi/2). Training
+the other start conditions of docs/METHOD.md §4.2); heading towards p* plus U(-pi/2, pi/2). Training
 starts from the normal agent's parameters (footnote 8).
 
 The set's distance grid is baked into the compiled step as a constant (one 1201 x 1201
@@ -33,11 +33,11 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
              critical_start_fraction: float = 0.0) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
-    Starts: uniform on M^ext_q within 2 w_bev of the obstacle (DESIGN.md §6). With
+    Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
     `critical_start_fraction` f > 0, a fraction f of the starts is drawn instead uniformly from
     the disc of radius rho around a random critical point (inside M^sigma, hence in the
     overlap, on both sides of the centre line), the same support but more weight on the
-    region where pi_q must commit to one side. f = 0 is DESIGN.md's distribution.
+    region where pi_q must commit to one side. f = 0 is the authors' distribution (docs/METHOD.md §12).
     """
     if not 0.0 <= critical_start_fraction <= 1.0:
         raise ValueError(f"critical_start_fraction must be in [0, 1], got {critical_start_fraction}")

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import PAPER
+from ..config import CANONICAL_OBSTACLE, CANONICAL_SETPOINT, PAPER, config_from_dict
 from ..errors import CheckpointError
 from .partition import PartitionConfig
 from .voronoi import VoronoiConfig, relaxed_cells
@@ -26,11 +26,12 @@ from .voronoi import VoronoiConfig, relaxed_cells
 SETS_FORMAT = "multihyrl-sets/1"
 
 
-def transform(obstacle, setpoint, positions, canonical_obstacle=(-2.0, 0.0), canonical_setpoint=(0.0, 0.0)):
+def transform(obstacle, setpoint, positions, canonical_obstacle=CANONICAL_OBSTACLE,
+              canonical_setpoint=CANONICAL_SETPOINT):
     """h^trans (eqs. 27-30): polar coordinates about p*, radius scaled by
     |p_ob,can - p*_can| / |p_ob - p*|, angle rotated by the canonical minus the target
     obstacle's angle (both seen from p*). Eq. 29-30's minus under the root is read as the
-    Euclidean distance (DESIGN.md §5). Batched over positions (..., 2) and obstacles (..., 2)."""
+    Euclidean distance (docs/METHOD.md §7.3). Batched over positions (..., 2) and obstacles (..., 2)."""
     positions = jnp.asarray(positions, jnp.float32)
     setpoint = jnp.asarray(setpoint, jnp.float32)
     obstacle = jnp.asarray(obstacle, jnp.float32)
@@ -41,7 +42,8 @@ def transform(obstacle, setpoint, positions, canonical_obstacle=(-2.0, 0.0), can
     ob_can = can_ob - can_sp
     scale = jnp.linalg.norm(ob_can) / jnp.linalg.norm(ob, axis=-1)
     r = jnp.linalg.norm(rel, axis=-1) * scale
-    phi = jnp.arctan2(rel[..., 1], rel[..., 0]) - jnp.arctan2(ob[..., 1], ob[..., 0]) + jnp.arctan2(ob_can[1], ob_can[0])
+    phi = (jnp.arctan2(rel[..., 1], rel[..., 0]) - jnp.arctan2(ob[..., 1], ob[..., 0])
+           + jnp.arctan2(ob_can[1], ob_can[0]))
     return can_sp + jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi)], axis=-1)
 
 
@@ -126,6 +128,7 @@ class Sets:
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path, **meta) -> Path:
+        from ..files import seal
         from ..learning.checkpoint import git_commit, params_hash
 
         path = Path(path).with_suffix(".npz")
@@ -137,6 +140,7 @@ class Sets:
         info = {"format": SETS_FORMAT, "sha256": params_hash(arrays),
                 "partition": json.loads(json.dumps(self.partition.__dict__)),
                 "voronoi": self.voronoi.__dict__, "git_commit": git_commit(), **meta}
+        info = seal(json.loads(json.dumps(info)))
         path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
         return path
 
@@ -195,26 +199,41 @@ def from_arrays(labels: np.ndarray, critical_points, partition: PartitionConfig 
                 distance_extent=distance_extent)
 
 
-def load(path: str | Path | None = None) -> Sets:
-    """The shipped sets (default) or a file written by `multihyrl partition`."""
+def sets_path(path: str | Path | None = None) -> Path:
+    """The `.npz` of a sets file (default: the shipped sets)."""
     from ..artifacts import ROOT
-    from ..learning.checkpoint import params_hash
 
-    path = Path(path) if path is not None else ROOT / "sets" / "sets.npz"
-    path = path.with_suffix(".npz")
-    if not path.exists():
-        raise CheckpointError(f"no sets file '{path}' (build one with `multihyrl partition`)")
-    try:
-        info = json.loads(path.with_suffix(".json").read_text())
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"sets sidecar '{path.with_suffix('.json')}' unreadable ({exc})") from None
+    return (Path(path) if path is not None else ROOT / "sets" / "sets.npz").with_suffix(".npz")
+
+
+def read_sets_sidecar(path: str | Path | None = None) -> dict:
+    """The JSON sidecar of a sets file: format, hash, configs, provenance."""
+    from ..files import check_seal, read_json
+
+    path = sets_path(path)
+    info = read_json(path.with_suffix(".json"), "sets sidecar")
     if info.get("format") != SETS_FORMAT:
         raise CheckpointError(f"'{path}': unknown format {info.get('format')!r}")
-    with np.load(path) as data:
-        arrays = {k: data[k] for k in data.files}
+    check_seal(info, path.with_suffix(".json"))
+    return info
+
+
+def load(path: str | Path | None = None) -> Sets:
+    """The shipped sets (default) or a file written by `multihyrl partition`, hash-checked."""
+    from ..files import read_npz
+    from ..learning.checkpoint import params_hash
+
+    path = sets_path(path)
+    if not path.exists():
+        raise CheckpointError(f"no sets file '{path}' (build one with `multihyrl partition`)")
+    info = read_sets_sidecar(path)
+    arrays = read_npz(path, "sets")
     if params_hash(arrays) != info.get("sha256"):
         raise CheckpointError(f"'{path}' does not match its sidecar's hash (corrupt or replaced)")
+    if "labels" not in arrays or "critical_points" not in arrays:
+        raise CheckpointError(f"'{path}' lacks the labels / critical_points arrays of a sets file")
     # files from before these options: pure SVM labels, S3 stopped at the obstacle
     fields = {"keep_rough_overlap": False, "s3_outside_obstacle": True, **info["partition"]}
-    partition = PartitionConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()})
-    return from_arrays(arrays["labels"], arrays["critical_points"], partition, VoronoiConfig(**info["voronoi"]))
+    partition = config_from_dict(PartitionConfig, fields)
+    return from_arrays(arrays["labels"], arrays["critical_points"], partition,
+                       config_from_dict(VoronoiConfig, info["voronoi"]))

@@ -17,12 +17,23 @@ uniformly random and passed once through G. The input is then pi_q(z + m), held 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from ..learning.policy import Policy
 from .sets import Sets
+
+
+class HybridLogic(NamedTuple):
+    """The supervisor's logic state for B episodes (Sec. 4.5)."""
+
+    q: jax.Array  # (B,) int32 in {0, 1}: the active policy pi_q
+    lam: jax.Array  # (B,) int32 in [0, N): lambda, the focused obstacle
+    key: jax.Array  # (B, 2) uint32: PRNG key of Gamma's next choice
+    q_switches: jax.Array  # (B,) int32: jumps of q so far
+    lambda_switches: jax.Array  # (B,) int32: jumps of lambda so far
 
 
 JUMP_MAPS = ("eq11", "eq37")
@@ -63,34 +74,34 @@ class HybridController:
     name: str = "hybrid"
     jump: str = "eq11"  # JUMP_MAPS
 
-    def _jump(self, logic, position, t, layout, setpoint):
+    def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
-        keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic["key"])
+        keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic.key)
         q, lam = jax.vmap(lambda m, q, l, k: jump_map(m, q, l, k, self.jump))(
-            members, logic["q"], logic["lambda"], keys[:, 0])
-        return {"q": q, "lambda": lam, "key": keys[:, 1],
-                "q_switches": logic["q_switches"] + (q != logic["q"]),
-                "lambda_switches": logic["lambda_switches"] + (lam != logic["lambda"])}
+            members, logic.q, logic.lam, keys[:, 0])
+        return HybridLogic(q=q, lam=lam, key=keys[:, 1], q_switches=logic.q_switches + (q != logic.q),
+                           lambda_switches=logic.lambda_switches + (lam != logic.lam))
 
-    def init(self, keys, position, heading, layout, setpoint):
+    def init(self, keys, position, heading, layout, setpoint) -> HybridLogic:
         """Uniformly random (q, lambda), passed once through G (not counted as switches)."""
         n = position.shape[0]
         k_q, k_l, k_next = jax.vmap(lambda k: jax.random.split(k, 3))(keys).transpose(1, 0, 2)
-        logic = {"q": jax.vmap(lambda k: jax.random.randint(k, (), 0, 2))(k_q).astype(jnp.int32),
-                 "lambda": jax.vmap(lambda k: jax.random.randint(k, (), 0, layout.n_obstacles))(k_l).astype(jnp.int32),
-                 "key": k_next, "q_switches": jnp.zeros(n, jnp.int32), "lambda_switches": jnp.zeros(n, jnp.int32)}
-        logic = self._jump(logic, position, 0.0, layout, setpoint)
-        return logic | {"q_switches": jnp.zeros(n, jnp.int32), "lambda_switches": jnp.zeros(n, jnp.int32)}
+        zeros = jnp.zeros(n, jnp.int32)
+        logic = HybridLogic(q=jax.vmap(lambda k: jax.random.randint(k, (), 0, 2))(k_q).astype(jnp.int32),
+                            lam=jax.vmap(lambda k: jax.random.randint(k, (), 0, layout.n_obstacles))(k_l).astype(
+                                jnp.int32),
+                            key=k_next, q_switches=zeros, lambda_switches=zeros)
+        return self._jump(logic, position, 0.0, layout, setpoint)._replace(q_switches=zeros, lambda_switches=zeros)
 
-    def act(self, logic, obs, position, heading, t, layout, setpoint):
+    def act(self, logic: HybridLogic, obs, position, heading, t, layout, setpoint):
         logic = self._jump(logic, position, t, layout, setpoint)
         a0 = self.pi0.act_batch_last(obs.image_t, obs.vector)
         a1 = self.pi1.act_batch_last(obs.image_t, obs.vector)
-        return jnp.where(logic["q"][:, None] == 0, a0, a1), logic
+        return jnp.where(logic.q[:, None] == 0, a0, a1), logic
 
-    def summary(self, logic) -> dict:
-        return {"q_switches": logic["q_switches"], "lambda_switches": logic["lambda_switches"],
-                "final_q": logic["q"], "final_lambda": logic["lambda"]}
+    def summary(self, logic: HybridLogic) -> dict:
+        return {"q_switches": logic.q_switches, "lambda_switches": logic.lambda_switches,
+                "final_q": logic.q, "final_lambda": logic.lam}
 
 
 jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets"], meta_fields=["name", "jump"])

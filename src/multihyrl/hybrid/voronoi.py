@@ -1,4 +1,4 @@
-"""The relaxed Voronoi partition of App. B.3 (DESIGN.md §5).
+"""The relaxed Voronoi partition of App. B.3 (docs/METHOD.md §8).
 
 p belongs to cell l if l is its nearest obstacle centre; otherwise it does not if p lies
 within sqrt(2) w_bev / 2 of the boundary of its nearest obstacle; otherwise it does if any
@@ -18,12 +18,16 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from ..config import PAPER
+
 
 @dataclass(frozen=True)
 class VoronoiConfig:
-    margin_factor: float = 0.75
+    """The relaxed Voronoi rule's constants (App. B.3; docs/METHOD.md §8)."""
+
+    margin_factor: float = 0.75  # circle radius / distance to the nearest centre
     circle_points: int = 50
-    clearance: float = math.sqrt(2) * 2.0 / 2  # sqrt(2) w_bev / 2
+    clearance: float = PAPER.visibility_radius  # sqrt(2) w_bev / 2
 
 
 def _nearest(scores):

@@ -10,18 +10,19 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..config import EnvConfig, PAPER
+from ..config import PAPER, EnvConfig
 from ..errors import LayoutError
 
 PROPERTIES = ("O1", "O2", "O3")
-"""The obstacle properties of Sec. 3.1 (read as in DESIGN.md §1)."""
+"""The obstacle properties of Sec. 3.1 (read as in docs/METHOD.md §9)."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,17 @@ class Oscillation:
     @property
     def period(self) -> float:
         return 2 * math.pi / self.omega
+
+
+def pose_facing_obstacle(layout: "Layout", setpoint, index: int = 0, gap: float = 0.6,
+                         turn: float = 0.4) -> tuple[np.ndarray, float]:
+    """A pose `gap` in front of obstacle `index`'s boundary on the side of p*, looking at the
+    obstacle turned by `turn` rad: where the image shows it (`multihyrl layout show`'s default)."""
+    c = np.asarray(layout.centres[index], np.float64)
+    away = np.asarray(setpoint, np.float64) - c
+    away = away / (np.linalg.norm(away) or 1.0)
+    p = c + (float(np.atleast_1d(layout.radii)[index]) + gap) * away
+    return p, float(np.arctan2(*(c - p)[::-1])) + turn
 
 
 def _is_concrete(x: Any) -> bool:
@@ -87,7 +99,8 @@ class Layout:
             raise LayoutError(f"layout '{self.name}': radius must be > 0 (obstacles {_names(bad)})")
         unknown = [p for p in self.relaxes if p not in PROPERTIES]
         if unknown:
-            raise LayoutError(f"layout '{self.name}': unknown properties in 'relaxes': {unknown}; known: {list(PROPERTIES)}")
+            raise LayoutError(f"layout '{self.name}': unknown properties in 'relaxes': {unknown}; "
+                              f"known: {list(PROPERTIES)}")
         object.__setattr__(self, "centres", centres.astype(np.float32))
         object.__setattr__(self, "radii", radii.astype(np.float32))
         object.__setattr__(self, "setpoint", setpoint.astype(np.float32))
@@ -167,6 +180,24 @@ def _centre_samples(layout: Layout) -> np.ndarray:
         return np.stack([np.asarray(layout.centres_at(float(t))) for t in times]).astype(np.float64)
 
 
+def check_setpoint(layout: Layout, setpoint, config: EnvConfig = PAPER) -> np.ndarray:
+    """The set point as a (2,) array, if it is finite, inside the world box and outside every
+    obstacle (at every check time of a moving layout); a `LayoutError` saying which otherwise."""
+    p = np.asarray(setpoint, np.float64).reshape(-1)
+    if p.shape != (2,) or not np.all(np.isfinite(p)):
+        raise LayoutError(f"layout '{layout.name}': the set point must be two finite numbers, got {setpoint}")
+    b = config.world_bound
+    if np.any(np.abs(p) >= b):
+        raise LayoutError(f"layout '{layout.name}': the set point ({p[0]:g}, {p[1]:g}) is outside the world "
+                          f"[-{b:g}, {b:g}]^2")
+    inside = np.min(np.linalg.norm(_centre_samples(layout) - p, axis=-1), axis=0) - np.asarray(layout.radii)
+    bad = np.flatnonzero(inside <= 0)
+    if bad.size:
+        raise LayoutError(f"layout '{layout.name}': the set point ({p[0]:g}, {p[1]:g}) lies inside obstacle(s) "
+                          f"{_names(bad)}")
+    return p
+
+
 def _check_geometry(layout: Layout) -> None:
     """Hard errors: obstacles that overlap, or a set point inside an obstacle."""
     centres = _centre_samples(layout)
@@ -176,10 +207,7 @@ def _check_geometry(layout: Layout) -> None:
         if gap <= 0:
             raise LayoutError(
                 f"layout '{layout.name}': obstacles {i + 1} and {j + 1} overlap (boundary gap {gap:.3f} <= 0)")
-    inside = np.min(np.linalg.norm(centres - np.asarray(layout.setpoint, np.float64), axis=-1), axis=0) - radii
-    bad = np.flatnonzero(inside <= 0)
-    if bad.size:
-        raise LayoutError(f"layout '{layout.name}': the set point lies inside obstacle(s) {_names(bad)}")
+    check_setpoint(layout, layout.setpoint)
 
 
 def visible_bound(layout: Layout, config: EnvConfig = PAPER) -> int:
@@ -233,8 +261,9 @@ class Violation:
 
 
 def validate(layout: Layout, setpoint=None, config: EnvConfig = PAPER) -> list[Violation]:
-    """Every violation of (O1)-(O3) (Sec. 3.1, read as DESIGN.md §1), for the given set point."""
-    setpoint = np.asarray(layout.setpoint if setpoint is None else setpoint, np.float64)
+    """Every violation of (O1)-(O3) (Sec. 3.1, read as docs/METHOD.md §9), for the given set point
+    (a `LayoutError` if that set point is outside the world or inside an obstacle)."""
+    setpoint = check_setpoint(layout, layout.setpoint if setpoint is None else setpoint, config)
     radii = np.asarray(layout.radii, np.float64)
     centres = _centre_samples(layout)
     found: list[Violation] = []

@@ -1,6 +1,6 @@
 """The paper's obstacle layouts by name, layout files (JSON/TOML) and a seeded random generator.
 
-Coordinates are the ones of DESIGN.md §3, §7, §8 (the values the authors' experiments used).
+Coordinates are the ones the authors' experiments used (docs/METHOD.md §9, §13).
 File schema (docs/LAYOUTS.md):
 
     {"name": "mine", "centres": [[x, y], ...], "radii": 0.5 | [r, ...],
@@ -17,14 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import EnvConfig, PAPER
+from ..config import CANONICAL_OBSTACLE, CANONICAL_SETPOINT, PAPER, EnvConfig
 from ..errors import LayoutError
 from .layout import Layout, Oscillation, check
 
 
 def _canonical() -> Layout:
     """Sec. 3.2: one obstacle at (-2, 0), p* = (0, 0)."""
-    return Layout(centres=[(-2.0, 0.0)], radii=0.5, name="canonical")
+    return Layout(centres=[CANONICAL_OBSTACLE], radii=PAPER.obstacle_radius, setpoint=CANONICAL_SETPOINT,
+                  name="canonical")
 
 
 def _paper4() -> Layout:
@@ -33,13 +34,13 @@ def _paper4() -> Layout:
 
 
 def _paper8() -> Layout:
-    """Fig. 6, rows 1-2 (DESIGN.md §7)."""
+    """Fig. 6, rows 1-2 (docs/METHOD.md §9)."""
     return Layout(centres=[(2.1, 2.1), (2.1, -2.1), (-2.1, -2.1), (-2.1, 2.1),
                            (4.5, 0), (0, -4.5), (-4.5, 0), (0, 4.5)], radii=0.5, name="paper-8")
 
 
 def _paper10() -> Layout:
-    """Fig. 6, rows 3-4 (DESIGN.md §7)."""
+    """Fig. 6, rows 3-4 (docs/METHOD.md §9)."""
     return Layout(centres=[(0, 2), (2, -2.1), (-2, -2.1), (4.2, 2), (2.1, 4.7), (-2.1, 4.7),
                            (-4.2, 2), (0, -5), (5, -2.3), (-5, -2.3)], radii=0.5, name="paper-10")
 
@@ -139,7 +140,8 @@ def read_file(path: str | Path) -> Layout:
         else:
             data = json.loads(text)
     except (ValueError, UnicodeDecodeError) as exc:
-        raise LayoutError(f"layout file '{path}' is not valid {path.suffix.lstrip('.').upper() or 'JSON'}: {exc}") from None
+        kind = path.suffix.lstrip(".").upper() or "JSON"
+        raise LayoutError(f"layout file '{path}' is not valid {kind}: {exc}") from None
     return from_dict(data, default_name=path.stem)
 
 

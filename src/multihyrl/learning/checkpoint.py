@@ -19,7 +19,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ..config import config_from_dict
 from ..errors import CheckpointError
+from ..files import check_seal, read_json, read_npz, seal
 from .networks import NetworkConfig, param_shapes
 
 AGENT_FORMAT = "multihyrl-agent/1"
@@ -46,26 +48,36 @@ def git_commit() -> str | None:
 
 
 def _atomic_write(path: Path, write) -> None:
+    """`write(tmp)` then rename over `path`: a kill at any moment leaves the old file or the new one."""
     tmp = path.with_name(path.name + ".tmp")
     write(tmp)
     os.replace(tmp, path)
 
 
+_ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def _write_npz(f, arrays: dict) -> None:
+    """What `np.savez` writes, minus its wall-clock timestamps: equal arrays give equal bytes."""
+    with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_STORED
+            info.create_system = 3
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as fid:
+                np.lib.format.write_array(fid, np.asanyarray(value), allow_pickle=False)
+
+
 def _save_npz(path: Path, arrays: dict) -> None:
     def write(tmp):
         with open(tmp, "wb") as f:
-            np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
+            _write_npz(f, {k: np.asarray(v) for k, v in arrays.items()})
     _atomic_write(path, write)
 
 
 def _load_npz(path: Path) -> dict:
-    if not path.exists():
-        raise CheckpointError(f"missing file '{path}'")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
-        raise CheckpointError(f"'{path}' is not a readable .npz file ({exc})") from None
+    return read_npz(path, "checkpoint")
 
 
 def _paths(path: str | Path) -> tuple[Path, Path]:
@@ -85,7 +97,8 @@ def save_agent(path: str | Path, params: dict, network: NetworkConfig = NetworkC
     info = {"format": AGENT_FORMAT, "params_sha256": params_hash(arrays),
             "architecture": {k: list(v.shape) for k, v in sorted(arrays.items())},
             "network": _jsonable(network), "git_commit": git_commit(),
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **meta}
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), **meta}
+    info = seal(json.loads(json.dumps(info)))
     _atomic_write(sidecar, lambda tmp: tmp.write_text(json.dumps(info, indent=2) + "\n"))
     return npz
 
@@ -100,10 +113,7 @@ def read_sidecar(path: str | Path) -> dict:
     _, sidecar = _paths(path)
     if not sidecar.exists():
         raise CheckpointError(f"missing sidecar '{sidecar}' (every agent .npz needs its .json)")
-    try:
-        return json.loads(sidecar.read_text())
-    except ValueError as exc:
-        raise CheckpointError(f"sidecar '{sidecar}' is not valid JSON ({exc})") from None
+    return read_json(sidecar, "agent sidecar")
 
 
 def load_agent(path: str | Path) -> tuple[dict, dict]:
@@ -112,13 +122,22 @@ def load_agent(path: str | Path) -> tuple[dict, dict]:
     info = read_sidecar(path)
     if info.get("format") != AGENT_FORMAT:
         raise CheckpointError(f"'{npz}': unknown format {info.get('format')!r}, expected {AGENT_FORMAT!r}")
+    check_seal(info, _paths(path)[1])
     arrays = _load_npz(npz)
     digest = params_hash(arrays)
     if digest != info.get("params_sha256"):
         raise CheckpointError(f"'{npz}': parameter hash {digest[:12]}... does not match the sidecar's "
                               f"{str(info.get('params_sha256'))[:12]}... (file corrupt or replaced)")
-    network = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in info.get("network", {}).items()})
+    try:
+        network = config_from_dict(NetworkConfig, info.get("network", {}))
+    except TypeError as exc:
+        raise CheckpointError(f"'{npz}': the sidecar's network config is invalid ({exc})") from None
     check_architecture(arrays, network, str(npz))
+    declared = {k: tuple(v) for k, v in info.get("architecture", {}).items()}
+    actual = {k: tuple(v.shape) for k, v in arrays.items()}
+    if declared != actual:
+        wrong = sorted(k for k in set(declared) | set(actual) if declared.get(k) != actual.get(k))
+        raise CheckpointError(f"'{npz}': the sidecar's architecture does not match the arrays ({', '.join(wrong)})")
     return {k: jax.numpy.asarray(v) for k, v in arrays.items()}, info
 
 
@@ -134,26 +153,56 @@ def check_architecture(arrays: dict, network: NetworkConfig, where: str) -> None
 
 
 def save_run(directory: str | Path, runner, **meta) -> None:
-    """Save a whole training `Runner` (params, optimizer, env states, RNG) for `--resume`."""
+    """Save a whole training `Runner` (params, optimizer, env states, RNG) for `--resume`.
+
+    The pair is replaced as one: both new files are written in full first (`run.npz.tmp`,
+    `run.json.next`), then `run.npz` and `run.json` are renamed into place. A kill between the
+    two renames leaves the new arrays beside `run.json.next`, which `load_run` then adopts.
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     leaves = jax.tree_util.tree_leaves(runner)
     arrays = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
-    _save_npz(directory / "run.npz", arrays)
     info = {"format": RUN_FORMAT, "sha256": params_hash(arrays), "n_leaves": len(leaves), **meta}
-    _atomic_write(directory / "run.json", lambda tmp: tmp.write_text(json.dumps(info, indent=2) + "\n"))
+    npz, sidecar, pending = directory / "run.npz", directory / "run.json", directory / "run.json.next"
+    npz_tmp = npz.with_name(npz.name + ".tmp")
+    with open(npz_tmp, "wb") as f:
+        _write_npz(f, arrays)
+    _atomic_write(pending, lambda tmp: tmp.write_text(json.dumps(info, indent=2) + "\n"))
+    os.replace(npz_tmp, npz)
+    os.replace(pending, sidecar)
+
+
+def has_run(directory: str | Path) -> bool:
+    """Whether `directory` holds a run checkpoint (possibly one whose last save `load_run` must finish)."""
+    directory = Path(directory)
+    return (directory / "run.json").exists() or ((directory / "run.json.next").exists()
+                                                 and (directory / "run.npz").exists())
+
+
+def _read_run_info(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def load_run(directory: str | Path, template):
-    """Restore a `Runner` saved by `save_run`, checked leaf by leaf against `template`."""
+    """Restore a `Runner` saved by `save_run`, checked leaf by leaf against `template` (arrays or
+    `jax.ShapeDtypeStruct`s, e.g. from `jax.eval_shape`)."""
     directory = Path(directory)
-    try:
-        info = json.loads((directory / "run.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"no readable run checkpoint in '{directory}' ({exc})") from None
+    info = _read_run_info(directory / "run.json")
+    pending = _read_run_info(directory / "run.json.next")
+    if info is None and pending is None:
+        raise CheckpointError(f"no readable run checkpoint in '{directory}' (run.json missing or not JSON)")
     arrays = _load_npz(directory / "run.npz")
-    if params_hash(arrays) != info.get("sha256"):
-        raise CheckpointError(f"run checkpoint in '{directory}' is corrupt (hash mismatch)")
+    digest = params_hash(arrays)
+    if info is None or digest != info.get("sha256"):
+        if pending is None or digest != pending.get("sha256"):
+            raise CheckpointError(f"run checkpoint in '{directory}' is corrupt (hash mismatch)")
+        # killed between save_run's two renames: the new arrays are in place, finish the save
+        info = pending
+        os.replace(directory / "run.json.next", directory / "run.json")
     leaves, treedef = jax.tree_util.tree_flatten(template)
     if len(arrays) != len(leaves):
         raise CheckpointError(f"run checkpoint in '{directory}' has {len(arrays)} arrays, this config needs "
@@ -161,8 +210,10 @@ def load_run(directory: str | Path, template):
     restored = []
     for i, ref in enumerate(leaves):
         a = arrays[f"leaf_{i:04d}"]
-        if a.shape != np.shape(ref) or a.dtype != np.asarray(ref).dtype:
+        shape, dtype = (tuple(ref.shape), np.dtype(ref.dtype)) if hasattr(ref, "dtype") else \
+            (np.shape(ref), np.asarray(ref).dtype)
+        if a.shape != shape or a.dtype != dtype:
             raise CheckpointError(f"run checkpoint in '{directory}': array {i} is {a.dtype}{a.shape}, "
-                                  f"expected {np.asarray(ref).dtype}{np.shape(ref)} (different configuration?)")
+                                  f"expected {dtype}{shape} (different configuration?)")
         restored.append(jax.numpy.asarray(a))
     return jax.tree_util.tree_unflatten(treedef, restored), info

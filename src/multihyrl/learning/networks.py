@@ -10,7 +10,7 @@ released agents load unchanged and checkpoints stay framework-neutral.
     actor:  Dense 32 -> ReLU -> Dense 32 -> ReLU -> Dense 2 (action means); log_std (2,), state independent
     critic: Dense 32 -> ReLU -> Dense 32 -> ReLU -> Dense 1
 
-Speed (issue 3): on CPU the 2-channel 6x6/stride-2 convolution dominates the PPO update.
+Speed: on CPU the 2-channel 6x6/stride-2 convolution dominates the PPO update.
 It is written as 36 shifted multiply-adds over images stored batch-last, (H, W, B), so every
 operation runs along the contiguous batch axis; the whole network runs batch-last inside.
 `test_networks.py` checks the layer against `jax.lax.conv_general_dilated`.
@@ -158,7 +158,7 @@ def actor_critic_batch_last(params: Params, image_t, vector, cfg: NetworkConfig 
 
 
 def to_batch_last(image):
-    """(B, H, W) uint8/float images -> (H, W, B) float32 0.0/1.0 (no scaling, DESIGN.md §1)."""
+    """(B, H, W) uint8/float images -> (H, W, B) float32 0.0/1.0 (no scaling, docs/METHOD.md §2)."""
     return jnp.moveaxis(jnp.asarray(image), 0, -1).astype(jnp.float32)
 
 

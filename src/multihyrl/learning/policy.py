@@ -8,6 +8,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from ..config import config_from_dict
 from .checkpoint import load_agent
 from .networks import NetworkConfig, Params, actor_critic, actor_critic_batch_last
 
@@ -36,7 +37,7 @@ class Policy:
     @classmethod
     def load(cls, path: str | Path) -> "Policy":
         params, info = load_agent(path)
-        network = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in info.get("network", {}).items()})
+        network = config_from_dict(NetworkConfig, info.get("network", {}))
         return cls(params=params, network=network, name=info.get("name", Path(path).stem))
 
 

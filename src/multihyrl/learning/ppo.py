@@ -1,4 +1,4 @@
-"""PPO (App. A.1, Table 1, DESIGN.md §3), PureJaxRL style, readable top to bottom.
+"""PPO (App. A.1, Table 1, docs/METHOD.md §5), PureJaxRL style, readable top to bottom.
 
 `make_train(config)` returns `init(key) -> Runner`, `update(runner) -> (runner, metrics)`
 (one rollout of n_envs x n_steps plus n_epochs of minibatch updates, all jitted) and
@@ -7,7 +7,7 @@ the authors' stack: clipped surrogate, GAE, value MSE, entropy bonus, advantages
 normalised per minibatch (unbiased std), global grad-norm clipping, Adam(eps 1e-5),
 orthogonal init; sampled actions are clipped by the env while the log-probability is that
 of the unclipped sample. The horizon ends an episode without bootstrapping, as in the
-authors' env (DESIGN.md §2).
+authors' env (docs/METHOD.md §4.1).
 
 Observations are a function of the env state (gymnax): a `Transition` stores the state and
 the update re-renders the image, batch-last, from it. That is exact (the same function
@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -28,32 +29,65 @@ import optax
 
 from .. import env as E
 from .. import layouts
-from ..config import PAPER, EnvConfig
-from .networks import (NetworkConfig, Params, actor_critic_batch_last, gaussian_entropy,
-                       gaussian_log_prob, init_params)
+from ..config import PAPER, EnvConfig, config_from_dict
+from .networks import NetworkConfig, Params, actor_critic_batch_last, gaussian_entropy, gaussian_log_prob, init_params
+
+
+def _hp(default, help: str):
+    """A hyper-parameter field with its documentation (shown by `multihyrl train --help`)."""
+    return field(default=default, metadata={"help": help})
 
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """Every PPO hyper-parameter (Table 1 + the SB3 defaults the authors ran with)."""
+    """Every PPO hyper-parameter (Table 1 + the SB3 defaults the authors ran with; docs/METHOD.md §5).
 
-    total_steps: int = 5_000_000
-    n_envs: int = 8
-    n_steps: int = 2048
-    n_epochs: int = 10
-    minibatch_size: int = 64
-    learning_rate: float = 1e-4
-    adam_eps: float = 1e-5
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.001
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantage: bool = True
-    layout: str = "canonical"
+    Each scalar field can be overridden on the command line with `--set FIELD=VALUE`.
+    """
+
+    total_steps: int = _hp(5_000_000, "env steps in all (rounded up to whole rollouts)")
+    n_envs: int = _hp(8, "parallel environments per rollout")
+    n_steps: int = _hp(2048, "steps per environment per rollout")
+    n_epochs: int = _hp(10, "passes over each rollout")
+    minibatch_size: int = _hp(64, "transitions per gradient step (must divide n_envs * n_steps)")
+    learning_rate: float = _hp(1e-4, "Adam step size (Table 1)")
+    adam_eps: float = _hp(1e-5, "Adam epsilon")
+    gamma: float = _hp(0.99, "discount factor")
+    gae_lambda: float = _hp(0.95, "GAE lambda")
+    clip_range: float = _hp(0.2, "PPO ratio clip")
+    ent_coef: float = _hp(0.001, "entropy bonus weight")
+    vf_coef: float = _hp(0.5, "value loss weight")
+    max_grad_norm: float = _hp(0.5, "global gradient-norm clip")
+    normalize_advantage: bool = _hp(True, "normalise advantages per minibatch")
+    layout: str = _hp("canonical", "training layout (a name or file)")
     network: NetworkConfig = field(default_factory=NetworkConfig)
     env: EnvConfig = PAPER
+
+    @classmethod
+    def overridable(cls) -> dict[str, dataclasses.Field]:
+        """The fields `--set FIELD=VALUE` may change (the scalar ones), by name."""
+        return {f.name: f for f in dataclasses.fields(cls) if "help" in f.metadata}
+
+    def with_overrides(self, assignments: list[str]) -> "PPOConfig":
+        """This config with `FIELD=VALUE` assignments applied, each checked against the field's type."""
+        from ..errors import MultiHyRLError
+        from ..parsing import number
+
+        fields, changes = self.overridable(), {}
+        for item in assignments:
+            key, eq, value = item.partition("=")
+            if key not in fields or not eq:
+                raise MultiHyRLError(f"--set {item}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
+            kind = type(fields[key].default)
+            if kind is bool:
+                if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                    raise MultiHyRLError(f"--set {item}: '{value}' is not true/false")
+                changes[key] = value.lower() in ("1", "true", "yes")
+            elif kind is str:
+                changes[key] = value
+            else:
+                changes[key] = number(value, f"--set {key}", integer=kind is int)
+        return self.replace(**changes)
 
     @property
     def rollout_size(self) -> int:
@@ -76,11 +110,7 @@ class PPOConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "PPOConfig":
-        data = dict(data)
-        network = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                   for k, v in data.pop("network", {}).items()})
-        env = EnvConfig(**data.pop("env", {}))
-        return cls(network=network, env=env, **data)
+        return config_from_dict(cls, data)
 
 
 PRESETS = {"paper": PPOConfig()}

@@ -1,19 +1,21 @@
-"""Controllers of the sample-and-hold loop (App. B.4).
+"""Controllers of the sample-and-hold loop (App. B.4); the protocol is `multihyrl.types.Controller`.
 
-A controller has its own logic state, reset per episode by `init(keys, positions, headings,
-layout, setpoint)` and updated at every sample by `act(logic, obs, positions, headings, t,
-layout, setpoint) -> (actions, logic)`, where `obs`, `positions` and `headings` are the
-*perceived* ones (`obs` a `simulate.Perceived`). Both work on a leading batch axis of episodes. The normal agent (eq. 32) has no logic; the MultiHyRL supervisor (eq. 37)
-keeps (q, lambda). Controllers are pytrees, so `jax.jit` takes them as arguments.
+The normal agent (eq. 32) has no logic; the MultiHyRL supervisor (`hybrid.supervisor`,
+eqs. 36-40) keeps (q, lambda). Controllers are pytrees, so `jax.jit` takes them as arguments.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 
 from ..learning.policy import Policy
+
+
+class NoLogic(NamedTuple):
+    """The logic state of a memoryless controller: nothing."""
 
 
 @dataclass(frozen=True)
@@ -23,11 +25,14 @@ class PolicyController:
     policy: Policy
     name: str = "normal"
 
-    def init(self, key, position, heading, layout, setpoint):
-        return {}
+    def init(self, keys, position, heading, layout, setpoint) -> NoLogic:
+        return NoLogic()
 
     def act(self, logic, obs, position, heading, t, layout, setpoint):
         return self.policy.act_batch_last(obs.image_t, obs.vector), logic
+
+    def summary(self, logic) -> dict:
+        return {}
 
 
 jax.tree_util.register_dataclass(PolicyController, data_fields=["policy"], meta_fields=["name"])

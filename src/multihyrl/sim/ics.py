@@ -1,4 +1,6 @@
-"""Initial conditions (x, y, theta) for evaluation (Sec. 5, DESIGN.md §7).
+"""Initial conditions (x, y, theta) for evaluation (Sec. 5, docs/METHOD.md §4.3).
+
+`for_layout` is what commands use: it parses the spec and keeps only starts in free space.
 
 `paper`: 100 positions on the circle of radius 7 around p* (angle 2 pi k / 100), heading to p*.
 Also `circle:R:N`, `grid:XMIN:XMAX:YMIN:YMAX:N` (N x N, heading to p*), and files: JSON
@@ -8,17 +10,30 @@ Also `circle:R:N`, `grid:XMIN:XMAX:YMIN:YMAX:N` (N x N, heading to p*), and file
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+from ..config import EVAL, EnvConfig
 from ..errors import MultiHyRLError
+from ..parsing import number
 
 
 def towards(setpoint, xy: np.ndarray) -> np.ndarray:
     """Headings pointing from each position at p*."""
     d = np.asarray(setpoint, np.float64) - xy
     return np.arctan2(d[:, 1], d[:, 0])
+
+
+def single(setpoint, values) -> np.ndarray:
+    """One start (1, 3) from (x, y) or (x, y, theta); without theta it faces p*."""
+    values = [float(v) for v in values]
+    if len(values) not in (2, 3):
+        raise MultiHyRLError(f"a start is x,y or x,y,theta, got {len(values)} numbers")
+    if len(values) == 2:
+        values.append(float(towards(setpoint, np.array([values]))[0]))
+    return np.array([values], np.float32)
 
 
 def circle(setpoint, radius: float = 7.0, count: int = 100, phase: float = 0.0) -> np.ndarray:
@@ -57,18 +72,65 @@ def from_file(setpoint, path: str | Path) -> np.ndarray:
 
 
 def parse(spec: str, setpoint) -> np.ndarray:
-    """`paper`, `circle:R:N[:PHASE]`, `grid:XMIN:XMAX:YMIN:YMAX:N` or a file path."""
-    try:
-        if spec == "paper":
-            return circle(setpoint, 7.0, 100)
-        if spec.startswith("circle:"):
-            _, r, n, *phase = spec.split(":")
-            if len(phase) > 1 or int(n) < 1:
-                raise ValueError(spec)
-            return circle(setpoint, float(r), int(n), *map(float, phase))
-        if spec.startswith("grid:"):
-            _, x0, x1, y0, y1, n = spec.split(":")
-            return grid(setpoint, float(x0), float(x1), float(y0), float(y1), int(n))
-    except ValueError:
-        raise MultiHyRLError(f"--ics '{spec}': expected paper, circle:R:N[:PHASE] or grid:XMIN:XMAX:YMIN:YMAX:N") from None
+    """`paper`, `circle:R:N[:PHASE]`, `grid:XMIN:XMAX:YMIN:YMAX:N` or a file path: (S, 3) starts."""
+    if spec == "paper":
+        return circle(setpoint, 7.0, 100)
+    kind, _, rest = spec.partition(":")
+    if kind in GENERATORS and not Path(spec).exists():
+        values = rest.split(":")
+        counts, build = GENERATORS[kind]
+        if len(values) not in counts:
+            raise MultiHyRLError(f"--ics '{spec}': expected paper, circle:R:N[:PHASE] or grid:XMIN:XMAX:YMIN:YMAX:N")
+        return build(setpoint, values, f"--ics {spec}")
     return from_file(setpoint, spec)
+
+
+def _circle_spec(setpoint, values, what):
+    radius = number(values[0], f"{what}: R", minimum=0.0, exclusive=True)
+    count = number(values[1], f"{what}: N", integer=True, minimum=1)
+    phase = number(values[2], f"{what}: PHASE") if len(values) == 3 else 0.0
+    return circle(setpoint, radius, count, phase)
+
+
+def _grid_spec(setpoint, values, what):
+    x0, x1, y0, y1 = (number(v, f"{what}: bounds") for v in values[:4])
+    count = number(values[4], f"{what}: N", integer=True, minimum=1)
+    if x1 < x0 or y1 < y0:
+        raise MultiHyRLError(f"{what}: needs XMIN <= XMAX and YMIN <= YMAX")
+    return grid(setpoint, x0, x1, y0, y1, count)
+
+
+GENERATORS = {"circle": ((2, 3), _circle_spec), "grid": ((5,), _grid_spec)}
+"""Generated start sets: their number of ':'-separated values and their builder."""
+
+
+def free(layout, starts: np.ndarray, env: EnvConfig = EVAL) -> np.ndarray:
+    """bool (S,): the start lies inside the world box and outside every obstacle at t = 0."""
+    xy = np.asarray(starts, np.float64)[:, :2]
+    centres = np.asarray(layout.centres_at(0.0), np.float64)
+    gap = np.min(np.linalg.norm(xy[:, None] - centres[None], axis=-1) - np.asarray(layout.radii), axis=1)
+    return np.all(np.abs(xy) < env.world_bound, axis=1) & (gap > 0)
+
+
+def for_layout(spec: str, layout, setpoint=None, env: EnvConfig = EVAL) -> np.ndarray:
+    """The starts of `spec` about p* for `layout`, checked: a file (or explicit start) holding a
+    start outside the world or inside an obstacle is an error; a generated set (`paper`,
+    `circle`, `grid`) drops such starts with a warning saying how many, and is an error if none
+    is left."""
+    setpoint = layout.setpoint if setpoint is None else setpoint
+    starts = parse(spec, setpoint)
+    ok = free(layout, starts, env)
+    if ok.all():
+        return starts
+    bad = starts[~ok]
+    generated = spec == "paper" or spec.partition(":")[0] in GENERATORS
+    if not generated:
+        rows = "; ".join(f"({x:g}, {y:g})" for x, y in bad[:3, :2])
+        raise MultiHyRLError(f"--ics {spec}: {len(bad)} start(s) outside the world or inside an obstacle of "
+                             f"'{layout.name}', e.g. {rows}")
+    if not ok.any():
+        raise MultiHyRLError(f"--ics {spec}: every one of the {len(starts)} starts is outside the world or inside "
+                             f"an obstacle of '{layout.name}'")
+    warnings.warn(f"--ics {spec}: skipped {len(bad)} of {len(starts)} starts outside the world or inside an "
+                  f"obstacle of '{layout.name}'", stacklevel=2)
+    return starts[ok]

@@ -1,17 +1,10 @@
-"""Measurement noise and attacks on the observation (eq. 15, App. B.4 eq. 35, DESIGN.md §7).
+"""Measurement noise and attacks on the observation (eq. 15, App. B.4 eq. 35; docs/METHOD.md §11).
 
-An attack returns, at every sample k, a perturbation (dp (2,), dtheta) of the *perceived*
-state: p' = p + dp, theta' = theta + dtheta (rotating xi by dtheta is eq. 15's
-(Rot(m eps_xi) - I) xi). It sees the sample index, a PRNG key, the true state and the
-controller (with its logic state), so adaptive attacks fit the same interface:
-
-    class MyAttack(Attack):
-        def perturbation(self, k, key, position, heading, controller, logic):
-            ...
-            return dp, dtheta
-
-Attacks are pytrees (their magnitudes are array leaves), so one compiled simulation runs
-many settings in one batch.
+Every attack implements `multihyrl.types.Attack`: at sample k it returns a perturbation
+(dp (2,), dtheta) of the *perceived* state, p' = p + dp, theta' = theta + dtheta (rotating xi
+by dtheta is eq. 15's (Rot(m eps_xi) - I) xi). The protocol's docstring shows how to write one.
+Attacks are pytrees (their magnitudes are array leaves), so one compiled simulation runs many
+settings in one batch.
 """
 
 from __future__ import annotations
@@ -21,22 +14,13 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-
-class Attack:
-    """Base class: no perturbation. Subclasses override `perturbation`."""
-
-    def perturbation(self, k, key, position, heading, controller=None, logic=None):
-        return jnp.zeros(2, jnp.float32), jnp.float32(0.0)
-
-    @property
-    def label(self) -> str:
-        return type(self).__name__
+from ..types import Attack
 
 
 def square_wave_sign(k):
     """m_sgn at sample k: sgn(cos(pi t / dt)) at t = k dt = (-1)^k, so -1, +1, -1, ... from k = 1.
 
-    Sample 0 (t = 0) is noiseless (DESIGN.md §7); this returns 0 there.
+    Sample 0 (t = 0) is noiseless (docs/METHOD.md §11); this returns 0 there.
     """
     k = jnp.asarray(k)
     return jnp.where(k == 0, 0.0, jnp.where(k % 2 == 1, -1.0, 1.0)).astype(jnp.float32)
@@ -49,7 +33,7 @@ class SquareWave(Attack):
     eps_p: float = 0.0
     eps_xi: float = 0.0
 
-    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+    def perturbation(self, k, key, position, heading, controller, logic):
         m = square_wave_sign(k)
         return jnp.stack([m * self.eps_p, -m * self.eps_p]).astype(jnp.float32), (m * self.eps_xi).astype(jnp.float32)
 
@@ -68,7 +52,7 @@ class UniformNoise(Attack):
     eps_p: float = 0.0
     eps_xi: float = 0.0
 
-    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+    def perturbation(self, k, key, position, heading, controller, logic):
         u = jax.random.uniform(key, (3,), minval=-1.0, maxval=1.0) * (jnp.asarray(k) > 0)
         return (u[:2] * self.eps_p).astype(jnp.float32), (u[2] * self.eps_xi).astype(jnp.float32)
 
@@ -85,7 +69,7 @@ class ConstantBias(Attack):
     dy: float = 0.0
     dtheta: float = 0.0
 
-    def perturbation(self, k, key, position, heading, controller=None, logic=None):
+    def perturbation(self, k, key, position, heading, controller, logic):
         on = (jnp.asarray(k) > 0).astype(jnp.float32)
         return jnp.stack([self.dx * on, self.dy * on]).astype(jnp.float32), jnp.float32(self.dtheta) * on
 

@@ -1,4 +1,4 @@
-"""Batched sample-and-hold closed-loop simulation (App. B.4, eqs. 31-40; DESIGN.md §7).
+"""Batched sample-and-hold closed-loop simulation (App. B.4, eqs. 31-40; docs/METHOD.md §11).
 
 At every sample t_k = k dt the attack perturbs the measured state, the controller maps the
 perceived observation to an input (and updates its logic), and the input is held over
@@ -7,18 +7,16 @@ continuous time: the hold is cut into `substeps` chords of the arc (5 ms by defa
 error < 4e-6) and each chord is tested exactly against the obstacles, the 0.1-ball around p*
 and the world's box; the episode ends at the first crossing along the chord.
 
-Outcomes (kept apart): reached (entered the 0.1-ball), collision, out_of_bounds, and at the
-horizon settled (within `settle_radius` = w_bev / 2 of p*) or stuck (farther).
-success = reached + settled.
+Outcomes (`multihyrl.types.EpisodeOutcome`, kept apart): reached, collision, out_of_bounds,
+and at the horizon settled (within the settle radius w_bev / 2 of p*) or stuck (farther).
 
-Everything is written for an explicit leading batch axis (episodes = starts x settings), so
+Everything is written for an explicit leading batch axis B (episodes = starts x settings), so
 one jitted call simulates a whole experiment.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any, NamedTuple
 
 import jax
@@ -27,39 +25,73 @@ import jax.numpy as jnp
 from ..config import EVAL, EnvConfig
 from ..env import error_vector, integrate, render_image_batch_last
 from ..layouts import Layout
-
-
-class EpisodeOutcome(IntEnum):
-    RUNNING = 0
-    REACHED = 1
-    SETTLED = 2
-    STUCK = 3
-    COLLISION = 4
-    OUT_OF_BOUNDS = 5
-
-
-OUTCOME_NAMES = ("running", "reached", "settled", "stuck", "collision", "out_of_bounds")
-COUNTED = OUTCOME_NAMES[1:]
+from ..types import Array, Attack, Controller, EpisodeOutcome, Perceived
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Sample-and-hold settings (DESIGN.md §7)."""
+    """Sample-and-hold settings (docs/METHOD.md §11). The horizon and the settle radius come
+    from `env` (`EnvConfig.horizon` samples, w_bev / 2) unless `horizon` is given."""
 
-    horizon: int = 200  # samples: 10 s at dt = 0.05
+    horizon: int | None = None  # samples; None: env.horizon (200 = 10 s at dt = 0.05)
     substeps: int = 10  # chords per hold: 5 ms
-    settle_radius: float = 1.0  # w_bev / 2
     record_trajectory: bool = False
     env: EnvConfig = field(default_factory=lambda: EVAL)
 
+    @property
+    def n_samples(self) -> int:
+        return self.env.horizon if self.horizon is None else self.horizon
 
-class Perceived(NamedTuple):
-    """What a controller sees at a sample, for a batch of B episodes: vector [e_p, e_theta]
-    (B, 2) and the image laid out batch-last, (n_res, n_res, B) float32 0/1 (the layout the
-    network's convolution runs fastest on; `jnp.moveaxis(image_t, -1, 0)` gives (B, H, W))."""
+    @property
+    def settle_radius(self) -> float:
+        """w_bev / 2: an episode that ends the horizon this close to p* is `settled`."""
+        return self.env.half_width
 
-    vector: Any
-    image_t: Any
+
+class Motion(NamedTuple):
+    """The true state of B episodes while they are simulated (one hold's carry)."""
+
+    position: Array  # (B, 2) float32
+    heading: Array  # (B,) float32
+    done: Array  # (B,) bool: an event ended the episode
+    outcome: Array  # (B,) int32 EpisodeOutcome (RUNNING until an event)
+    end_time: Array  # (B,) float32 s: time of the event, the horizon if none
+    path_length: Array  # (B,) float32 m
+    min_clearance: Array  # (B,) float32 m: smallest distance to an obstacle boundary
+
+
+class SampleCarry(NamedTuple):
+    """What one sample passes to the next."""
+
+    motion: Motion
+    logic: Any  # the controller's logic state
+    last_turn_sign: Array  # (B,) float32: sign of the last non-zero u_r
+    turn_sign_changes: Array  # (B,) int32
+
+
+class Trace(NamedTuple):
+    """Per-sample records of every episode (with `SimConfig.record_trajectory`), K samples."""
+
+    position: Array  # (B, K + 1, 2): the start, then the position after each hold
+    action: Array  # (B, K, 2)
+    perceived: Array  # (B, K, 2): the perceived position
+    logic: Any  # the logic state after each sample, each leaf (B, K, ...)
+
+
+class Episodes(NamedTuple):
+    """What `simulate` returns: one entry per episode (B), plus the controller's statistics."""
+
+    outcome: Array  # (B,) int32 EpisodeOutcome
+    time: Array  # (B,) float32 s: end time (the horizon if no event)
+    final_position: Array  # (B, 2)
+    final_heading: Array  # (B,)
+    final_distance: Array  # (B,): |p - p*| at the end
+    path_length: Array  # (B,)
+    min_clearance: Array  # (B,)
+    u_r_sign_changes: Array  # (B,) int32: sign flips of the turn rate
+    start: Array  # (B, 3): (x, y, theta)
+    stats: dict[str, Array]  # `Controller.summary` of the final logic, each (B,)
+    trace: Trace | None  # None unless recorded
 
 
 def perceive(layout: Layout, setpoint, position, heading, t, env: EnvConfig) -> Perceived:
@@ -95,9 +127,10 @@ def _box_exit(a, d, bound):
     return jnp.min(jnp.clip(s, 0.0, 1.0) + jnp.where(out_end, 0.0, jnp.inf), axis=-1)
 
 
-def simulate(controller, layout: Layout, setpoint, starts, attack, keys, cfg: SimConfig = SimConfig()) -> dict:
+def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: Attack, keys,
+             cfg: SimConfig = SimConfig()) -> Episodes:
     """Simulate B episodes: starts (B, 3) = (x, y, theta), a batched attack (leading axis B),
-    keys (B, 2) per episode. Returns a dict of per-episode arrays (see `EPISODE_FIELDS`)."""
+    keys (B, 2) per episode."""
     env = cfg.env
     setpoint = jnp.asarray(setpoint, jnp.float32)
     starts = jnp.asarray(starts, jnp.float32)
@@ -108,75 +141,69 @@ def simulate(controller, layout: Layout, setpoint, starts, attack, keys, cfg: Si
     h = env.dt / cfg.substeps
     radii = jnp.asarray(layout.radii, jnp.float32)
 
-    def hold(carry, j, action, t0):
+    def hold(m: Motion, j, action, t0):
         """One chord of the held arc; ends the episode at the first event on it."""
-        pos, head, done, outcome, t_end, length, clearance = carry
-        nxt, nhead = integrate(pos, head, action, h)
-        d = nxt - pos
+        nxt, nhead = integrate(m.position, m.heading, action, h)
+        d = nxt - m.position
         centres = layout.centres_at(t0 + (j + 0.5) * h)  # (N, 2)
-        s_obs, close_obs = _first_entry(pos[:, None, :], d[:, None, :], centres, radii)
+        s_obs, close_obs = _first_entry(m.position[:, None, :], d[:, None, :], centres, radii)
         s_col = jnp.min(s_obs, axis=-1)
-        s_goal, _ = _first_entry(pos, d, setpoint, env.setpoint_radius)
-        s_out = _box_exit(pos, d, env.world_bound)
+        s_goal, _ = _first_entry(m.position, d, setpoint, env.setpoint_radius)
+        s_out = _box_exit(m.position, d, env.world_bound)
         s_event = jnp.minimum(jnp.minimum(s_col, s_goal), s_out)
-        event = jnp.isfinite(s_event) & ~done
+        event = jnp.isfinite(s_event) & ~m.done
         code = jnp.where(s_goal <= jnp.minimum(s_col, s_out), EpisodeOutcome.REACHED,
                          jnp.where(s_col <= s_out, EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS))
         frac = jnp.where(event, s_event, 1.0)
-        live = ~done
-        end = pos + frac[:, None] * d
+        live = ~m.done
+        end = m.position + frac[:, None] * d
         seg_clear = jnp.min(close_obs - radii, axis=-1)
-        clearance = jnp.where(live, jnp.minimum(clearance, seg_clear), clearance)
-        length = length + jnp.where(live, frac * jnp.linalg.norm(d, axis=-1), 0.0)
-        pos = jnp.where(live[:, None], end, pos)
-        head = jnp.where(live & ~event, nhead, head)
-        t_end = jnp.where(event, t0 + (j + frac) * h, t_end)
-        outcome = jnp.where(event, code, outcome)
-        return (pos, head, done | event, outcome, t_end, length, clearance), None
+        return Motion(position=jnp.where(live[:, None], end, m.position),
+                      heading=jnp.where(live & ~event, nhead, m.heading),
+                      done=m.done | event,
+                      outcome=jnp.where(event, code, m.outcome),
+                      end_time=jnp.where(event, t0 + (j + frac) * h, m.end_time),
+                      path_length=m.path_length + jnp.where(live, frac * jnp.linalg.norm(d, axis=-1), 0.0),
+                      min_clearance=jnp.where(live, jnp.minimum(m.min_clearance, seg_clear), m.min_clearance)), None
 
-    def sample(carry, k):
-        state, logic, last_sign, changes = carry
-        pos, head, done = state[0], state[1], state[2]
+    def sample(c: SampleCarry, k):
+        m = c.motion
         t = k * env.dt
         dp, dth = jax.vmap(lambda a, key, p, th, lg: a.perturbation(k, jax.random.fold_in(key, k), p, th,
                                                                     controller, lg))(
-            attack, k_attack, pos, head, logic)
-        p_seen, th_seen = pos + dp, head + dth
+            attack, k_attack, m.position, m.heading, c.logic)
+        p_seen, th_seen = m.position + dp, m.heading + dth
         obs = perceive(layout, setpoint, p_seen, th_seen, t, env)
-        action, new_logic = controller.act(logic, obs, p_seen, th_seen, t, layout, setpoint)
+        action, new_logic = controller.act(c.logic, obs, p_seen, th_seen, t, layout, setpoint)
         action = jnp.clip(action, -1.0, 1.0)
+        done = m.done
         logic = jax.tree_util.tree_map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), b, a),
-                                       new_logic, logic)
+                                       new_logic, c.logic)
         sign = jnp.sign(action[:, 1])
-        flip = (sign != 0) & (last_sign != 0) & (sign != last_sign) & ~done
-        changes = changes + flip
-        last_sign = jnp.where((sign != 0) & ~done, sign, last_sign)
-        state, _ = jax.lax.scan(lambda c, j: hold(c, j, action, t), state, jnp.arange(cfg.substeps))
-        record = {"position": state[0], "action": action, "perceived": p_seen,
-                  "logic": logic} if cfg.record_trajectory else {}
-        return (state, logic, last_sign, changes), record
+        flip = (sign != 0) & (c.last_turn_sign != 0) & (sign != c.last_turn_sign) & ~done
+        last_sign = jnp.where((sign != 0) & ~done, sign, c.last_turn_sign)
+        m, _ = jax.lax.scan(lambda mm, j: hold(mm, j, action, t), m, jnp.arange(cfg.substeps))
+        record = (m.position, action, p_seen, logic) if cfg.record_trajectory else ()
+        return SampleCarry(m, logic, last_sign, c.turn_sign_changes + flip), record
 
-    init_state = (position, heading, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32),
-                  jnp.full(n, cfg.horizon * env.dt, jnp.float32), jnp.zeros(n, jnp.float32),
-                  jnp.full(n, jnp.inf, jnp.float32))
     init_clear = jnp.min(jnp.linalg.norm(position[:, None] - layout.centres_at(0.0), axis=-1) - radii, axis=-1)
-    init_state = init_state[:6] + (init_clear,)
-    carry = (init_state, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
-    (state, logic, _, changes), trace = jax.lax.scan(sample, carry, jnp.arange(cfg.horizon))
-    pos, head, done, outcome, t_end, length, clearance = state
-    final_distance = jnp.linalg.norm(pos - setpoint, axis=-1)
-    outcome = jnp.where(done, outcome, jnp.where(final_distance <= cfg.settle_radius, EpisodeOutcome.SETTLED,
-                                                 EpisodeOutcome.STUCK))
-    result = {"outcome": outcome, "time": t_end, "final_position": pos, "final_heading": head,
-              "final_distance": final_distance, "path_length": length, "min_clearance": clearance,
-              "u_r_sign_changes": changes, "start": starts}
-    summary = getattr(controller, "summary", None)  # per-episode statistics a controller reports
-    if summary is not None:
-        result.update(summary(logic))
+    motion = Motion(position=position, heading=heading, done=jnp.zeros(n, bool), outcome=jnp.zeros(n, jnp.int32),
+                    end_time=jnp.full(n, cfg.n_samples * env.dt, jnp.float32), path_length=jnp.zeros(n, jnp.float32),
+                    min_clearance=init_clear)
+    carry = SampleCarry(motion, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
+    final, records = jax.lax.scan(sample, carry, jnp.arange(cfg.n_samples))
+    m = final.motion
+    final_distance = jnp.linalg.norm(m.position - setpoint, axis=-1)
+    outcome = jnp.where(m.done, m.outcome, jnp.where(final_distance <= cfg.settle_radius, EpisodeOutcome.SETTLED,
+                                                     EpisodeOutcome.STUCK))
+    trace = None
     if cfg.record_trajectory:
-        result["trajectory"] = jnp.concatenate([position[:, None], jnp.moveaxis(trace["position"], 0, 1)], axis=1)
-        result["actions"] = jnp.moveaxis(trace["action"], 0, 1)
-        result["perceived"] = jnp.moveaxis(trace["perceived"], 0, 1)
-        result["logic_trace"] = jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1), trace["logic"])
-    return result
-
+        positions, actions, perceived, logics = records
+        batch_first = lambda x: jnp.moveaxis(x, 0, 1)  # noqa: E731
+        trace = Trace(position=jnp.concatenate([position[:, None], batch_first(positions)], axis=1),
+                      action=batch_first(actions), perceived=batch_first(perceived),
+                      logic=jax.tree_util.tree_map(batch_first, logics))
+    return Episodes(outcome=outcome, time=m.end_time, final_position=m.position, final_heading=m.heading,
+                    final_distance=final_distance, path_length=m.path_length, min_clearance=m.min_clearance,
+                    u_r_sign_changes=final.turn_sign_changes, start=starts, stats=controller.summary(final.logic),
+                    trace=trace)

@@ -1,0 +1,61 @@
+"""Parsing of the numbers users type: one place that rejects what makes no sense.
+
+Every command-line number goes through `number` / `numbers` (or the argparse types built on
+them), so NaN, infinities, and values outside a quantity's range are one clear error, never a
+result that looks real.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from .errors import MultiHyRLError
+
+
+def number(text: str, what: str, *, integer: bool = False, minimum: float | None = None,
+           exclusive: bool = False, maximum: float | None = None) -> float | int:
+    """`text` as a finite number (an int with `integer`), at least `minimum` (greater than it
+    with `exclusive`) and at most `maximum`; a `MultiHyRLError` naming `what` otherwise."""
+    kind = "an integer" if integer else "a number"
+    try:
+        value = int(text) if integer else float(text)
+    except (TypeError, ValueError):
+        raise MultiHyRLError(f"{what} must be {kind}, got '{text}'") from None
+    if not math.isfinite(value):
+        raise MultiHyRLError(f"{what} must be finite, got '{text}'")
+    if minimum is not None and (value <= minimum if exclusive else value < minimum):
+        raise MultiHyRLError(f"{what} must be {'>' if exclusive else '>='} {minimum:g}, got {value:g}")
+    if maximum is not None and value > maximum:
+        raise MultiHyRLError(f"{what} must be <= {maximum:g}, got {value:g}")
+    return value
+
+
+def numbers(text: str, n: int | tuple[int, ...], what: str, **limits) -> tuple[float, ...]:
+    """`n` comma-separated finite numbers (any of several counts if `n` is a tuple)."""
+    counts = (n,) if isinstance(n, int) else n
+    parts = str(text).split(",")
+    if len(parts) not in counts:
+        expected = " or ".join(str(c) for c in counts)
+        raise MultiHyRLError(f"{what} must be {expected} comma-separated numbers, got '{text}'")
+    return tuple(number(p.strip(), what, **limits) for p in parts)
+
+
+def arg_type(what: str, **limits):
+    """An argparse `type=` that parses one number with `number`'s limits."""
+
+    def parse(text: str):
+        try:
+            return number(text, what, **limits)
+        except MultiHyRLError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got '{text}'") from None
+
+    parse.__name__ = what  # argparse names the type in its messages
+    return parse
+
+
+POSITIVE_INT = arg_type("a positive integer", integer=True, minimum=1)
+NONNEGATIVE_INT = arg_type("a non-negative integer", integer=True, minimum=0)
+INTEGER = arg_type("an integer", integer=True)
+POSITIVE = arg_type("a positive number", minimum=0.0, exclusive=True)
+FRACTION = arg_type("a number in [0, 1]", minimum=0.0, maximum=1.0)

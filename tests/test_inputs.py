@@ -1,0 +1,236 @@
+"""Bad input: every class of docs/ROBUSTNESS_OF_INPUTS.md gets one clear error (exit 2), never a
+traceback or a result that looks real. Parsers and the layout validator are property-tested."""
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from multihyrl import layouts
+from multihyrl.artifacts import ROOT
+from multihyrl.cli import build_parser, join_negative_values, main
+from multihyrl.errors import CheckpointError, LayoutError, MultiHyRLError
+from multihyrl.parsing import number, numbers
+from multihyrl.sim.ics import for_layout, free
+
+
+def run(capsys, *argv) -> tuple[int, str]:
+    code = main(list(argv))
+    return code, capsys.readouterr().err
+
+
+def one_error(capsys, *argv) -> str:
+    """The command exits 2 with exactly one line, `multihyrl: error: ...`; returns that line."""
+    code, err = run(capsys, *argv)
+    lines = [line for line in err.splitlines() if not line.startswith("multihyrl: warning:")]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("multihyrl: error: "), (code, err)
+    return lines[0]
+
+
+# ----------------------------------------------------------------------------------- parsers
+@given(st.floats(allow_nan=False, allow_infinity=False, width=32))
+def test_a_finite_number_parses_back_exactly(x):
+    assert number(repr(x), "x") == x
+
+
+@given(st.sampled_from(["nan", "inf", "-inf", "NaN", "Infinity", "1e999"]))
+def test_non_finite_numbers_are_refused(text):
+    with pytest.raises(MultiHyRLError, match="finite"):
+        number(text, "x")
+
+
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=32), min_size=1, max_size=4),
+       st.integers(1, 4))
+def test_numbers_needs_the_right_count(values, n):
+    text = ",".join(repr(v) for v in values)
+    if len(values) == n:
+        assert numbers(text, n, "v") == tuple(values)
+    else:
+        with pytest.raises(MultiHyRLError, match=f"{n} comma-separated"):
+            numbers(text, n, "v")
+
+
+@given(st.floats(-1e6, 1e6, allow_nan=False), st.floats(-1e6, 1e6, allow_nan=False))
+def test_limits(x, low):
+    text = repr(x)
+    if x >= low:
+        assert number(text, "x", minimum=low) == x
+    else:
+        with pytest.raises(MultiHyRLError, match=">="):
+            number(text, "x", minimum=low)
+    if x <= low:
+        with pytest.raises(MultiHyRLError, match=">"):
+            number(text, "x", minimum=low, exclusive=True)
+
+
+def test_integers_refuse_fractions():
+    assert number("12", "n", integer=True) == 12
+    for bad in ("1.5", "1e3", "x"):
+        with pytest.raises(MultiHyRLError, match="integer"):
+            number(bad, "n", integer=True)
+
+
+@given(st.lists(st.floats(-20, 20, allow_nan=False), min_size=2, max_size=3))
+def test_negative_values_need_no_equals_sign(values):
+    text = ",".join(f"{v:.3f}" for v in values)
+    argv = ["arc", "--layout", "paper-4", "--start", text, "--out", "x.png"]
+    joined = join_negative_values(argv, build_parser())
+    assert (f"--start={text}" in joined) == text.startswith("-")
+    assert build_parser().parse_args(joined).start == text
+
+
+# --------------------------------------------------------------------------------- layouts
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 8))
+def test_random_layouts_satisfy_the_properties(seed, n):
+    layout = layouts.random_layout(seed, n)
+    assert layouts.validate(layout) == []
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(-50, 50, allow_nan=False), st.floats(-50, 50, allow_nan=False))
+def test_setpoints_outside_the_world_or_in_an_obstacle_are_refused(x, y):
+    layout = layouts.load("paper-8")
+    inside_obstacle = np.any(np.linalg.norm(np.asarray(layout.centres) - [x, y], axis=1) <= layout.radii)
+    if max(abs(x), abs(y)) >= 10 or inside_obstacle:
+        with pytest.raises(LayoutError):
+            layouts.check_setpoint(layout, (x, y))
+    else:
+        np.testing.assert_allclose(layouts.check_setpoint(layout, (x, y)), [x, y])
+
+
+def test_free_starts():
+    layout = layouts.load("paper-4")
+    starts = np.array([[-2.0, -2.0, 0.0], [-2.6, -2.0, 0.0], [0.0, 0.0, 0.0], [10.5, 0.0, 0.0], [9.9, 9.9, 0.0]])
+    assert free(layout, starts).tolist() == [False, True, True, False, True]
+
+
+def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
+    layout = layouts.load("paper-10")
+    with pytest.warns(UserWarning, match="skipped 2 of 16"):
+        starts = for_layout("grid:-6:6:-6:6:4", layout)
+    assert len(starts) == 14 and free(layout, starts).all()
+    assert len(for_layout("paper", layout)) == 100  # the paper's starts are all free
+
+
+# ----------------------------------------------------------------------------- the commands
+@pytest.mark.parametrize("argv, expected", [
+    (["evaluate", "--layout", "paper-4", "--noise", "nan,0"], "--noise must be finite"),
+    (["evaluate", "--layout", "paper-4", "--noise", "inf,0"], "--noise must be finite"),
+    (["evaluate", "--layout", "paper-4", "--noise", "-0.2,0"], "--noise must be >= 0"),
+    (["evaluate", "--layout", "paper-4", "--ics", "circle:nan:3"], "R must be finite"),
+    (["evaluate", "--layout", "paper-4", "--ics", "grid:-6:6:-6:6:0"], "N must be >= 1"),
+    (["evaluate", "--layout", "paper-4", "--ics", "circle:100:3"], "every one of the 3 starts"),
+    (["evaluate", "--layout", "paper-4", "--setpoint", "50,0"], "outside the world"),
+    (["evaluate", "--layout", "paper-4", "--setpoint", "-2,-2"], "inside obstacle"),
+    (["layout", "validate", "paper-8", "--setpoint", "1e9,0"], "outside the world"),
+    (["arc", "--layout", "paper-4", "--start", "-2,-2", "--out", "x.png"], "inside an obstacle"),
+    (["train", "normal", "--set", "n_envs=two", "--out", "x"], "--set n_envs must be an integer"),
+    (["train", "normal", "--set", "nope=1", "--out", "x"], "expected FIELD=VALUE"),
+])
+def test_bad_numbers_and_places_get_one_line(capsys, argv, expected):
+    assert expected in one_error(capsys, *argv)
+
+
+@pytest.mark.parametrize("argv", [
+    ["evaluate", "--layout", "paper-4", "--substeps", "0"],
+    ["evaluate", "--layout", "paper-4", "--substeps", "-2"],
+    ["check", "normal", "--episodes", "0"],
+    ["check", "normal", "--episodes", "-1"],
+    ["bench", "env", "--batch-size", "0"],
+    ["train", "normal", "--steps", "0"],
+])
+def test_non_positive_counts_are_usage_errors(capsys, argv):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and "a positive integer" in capsys.readouterr().err
+
+
+def test_a_start_file_with_a_start_inside_an_obstacle_is_an_error(capsys, tmp_path):
+    path = tmp_path / "starts.csv"
+    path.write_text("x,y\n-7,0\n2,2\n")
+    assert "1 start(s) outside the world or inside an obstacle" in one_error(
+        capsys, "evaluate", "--layout", "paper-4", "--ics", str(path))
+
+
+def _copy(tmp_path, stem):
+    for suffix in (".npz", ".json"):
+        shutil.copy(ROOT / "sets" / f"{stem}{suffix}", tmp_path / f"{stem}{suffix}")
+    return tmp_path / f"{stem}.npz"
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate"])
+def test_corrupt_sets_and_critical_points(capsys, tmp_path, damage):
+    sets = _copy(tmp_path, "sets")
+    critical = _copy(tmp_path, "critical_points")
+    for path in (sets, critical):
+        data = bytearray(path.read_bytes())
+        if damage == "flip":
+            data[len(data) // 2] ^= 0xFF
+        else:
+            del data[len(data) // 3:]
+        path.write_bytes(bytes(data))
+    assert "sets" in one_error(capsys, "sets", "show", "--layout", "paper-4", "--sets", str(sets), "--out",
+                               str(tmp_path / "s.png"))
+    assert "sets" in one_error(capsys, "evaluate", "--layout", "paper-4", "--agent", f"hybrid:sets={sets}",
+                               "--ics", "circle:7:2")
+    assert "critical" in one_error(capsys, "partition", "--critical", str(critical), "--out", str(tmp_path / "x"))
+
+
+def _edited_agent(tmp_path, edit):
+    for suffix in (".npz", ".json"):
+        shutil.copy(ROOT / "normal" / f"agent{suffix}", tmp_path / f"agent{suffix}")
+    info = json.loads((tmp_path / "agent.json").read_text())
+    edit(info)
+    (tmp_path / "agent.json").write_text(json.dumps(info))
+    return tmp_path / "agent.npz"
+
+
+@pytest.mark.parametrize("edit", [
+    lambda i: i.update(seed=7),
+    lambda i: i.update(steps=12),
+    lambda i: i["network"].update(n_res=65),
+    lambda i: i["architecture"].update({"action_net.bias": [3]}),
+])
+def test_an_edited_agent_sidecar_is_refused(tmp_path, edit):
+    from multihyrl.artifacts import load_policy
+
+    path = _edited_agent(tmp_path, edit)
+    with pytest.raises(CheckpointError, match="edited"):
+        load_policy(path)
+
+
+def test_an_agent_whose_declared_architecture_disagrees_is_refused(tmp_path):
+    """Even with a valid seal, declared shapes are checked against the arrays."""
+    from multihyrl.files import seal
+    from multihyrl.learning.checkpoint import load_agent
+
+    def edit(info):
+        info["architecture"]["action_net.bias"] = [3]
+        info.update(seal(info))
+
+    with pytest.raises(CheckpointError, match="architecture does not match"):
+        load_agent(_edited_agent(tmp_path, edit))
+
+
+def test_training_says_what_will_run(capsys, tmp_path):
+    code, err = run(capsys, "train", "normal", "--set", "n_envs=2", "--set", "n_steps=64", "--set", "n_epochs=1",
+                    "--steps", "100", "--out", str(tmp_path / "run"), "--no-progress")
+    assert code == 0
+    assert "training 1 PPO update(s) of 2 x 64 = 128 env steps (total_steps = 100 rounded up" in err
+
+
+def test_wilson_interval():
+    from multihyrl.report import wilson_interval
+
+    low, high = wilson_interval(0, 10)
+    assert low == 0.0 and high == pytest.approx(0.2775, abs=1e-4)  # the textbook value
+    low, high = wilson_interval(95, 100)
+    assert (low, high) == pytest.approx((0.8883, 0.9785), abs=1e-4)
+    assert wilson_interval(100, 100)[1] == 1.0 and math.isclose(sum(wilson_interval(50, 100)), 1.0)
+    with pytest.raises(MultiHyRLError):
+        wilson_interval(1, 0)
