@@ -261,12 +261,53 @@ def cmd_arc(args) -> None:
     print(f"wrote {plot_hybrid_arc(ev, args.out)}")
 
 
+def cmd_animate(args) -> None:
+    import time
+
+    import numpy as np
+
+    from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
+    from .config import PAPER
+    from .experiments import make_controller
+    from .sim import SimConfig, SquareWave, evaluate
+    from .sim.ics import free, single
+
+    if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
+        raise MultiHyRLError(f"--out {args.out}: an animation is a .gif or an .mp4 file")
+    layout = _load_layout(args.layout)
+    start = single(layout.setpoint, numbers(args.start, (2, 3), "--start"))
+    if not free(layout, start)[0]:
+        raise MultiHyRLError(f"--start {args.start}: outside the world or inside an obstacle of '{layout.name}'")
+    noise = numbers(args.noise, 2, "--noise", minimum=0.0)
+    samples = max(1, int(round(args.seconds / PAPER.dt)))
+    cfg = SimConfig(horizon=samples, record_trajectory=True, stop_at_setpoint=not layout.setpoint_cycle)
+    t0 = time.perf_counter()
+    agents = args.agent or ["normal", "hybrid"]
+    runs = [evaluate(make_controller(a), layout, [SquareWave(*noise)], start, seed=args.seed, agent=a, cfg=cfg)
+            for a in agents]
+    tracks = tracks_from(runs)
+    frames = frame_samples(max(tr.end_sample for tr in tracks), args.fps)
+    hybrid = next((i for i, tr in enumerate(tracks) if tr.q is not None), None)
+    extent = float(max(8.0, np.max(np.abs(np.concatenate([tr.position for tr in tracks]))) + 1.0))
+    masks = None if hybrid is None else focused_set_masks(make_controller(agents[hybrid]).sets, layout,
+                                                          layout.schedule(), frames, tracks[hybrid].lam, extent, 160)
+    title = f"{layout.name}: eps_p = {noise[0]:g}, eps_xi = {noise[1]:g}"
+    drawer = FrameDrawer(layout, layout.schedule(), tracks, extent=min(extent, 10.0), title=title)
+    path = write_animation(drawer, frames, args.out, args.fps, masks, progress=not args.no_progress)
+    print(f"wrote {path} ({len(frames)} frames, {time.perf_counter() - t0:.1f} s)")
+
+
 def cmd_experiment(args) -> None:
     from . import experiments
 
     run = experiments.EXPERIMENTS[args.name]
+    extra = {}
+    if args.runs is not None:
+        if args.name != "fig8":
+            raise MultiHyRLError("--runs applies to fig8 only")
+        extra["runs"] = args.runs
     result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
-                 progress=not args.no_progress)
+                 progress=not args.no_progress, **extra)
     print(Path(result["table"]).read_text())
     print(f"{result['episodes']} episodes in {result['seconds']:.1f} s; wrote {result['figure']}, "
           f"{result['table']}, {result['csv']}, {result['json']}")
@@ -463,10 +504,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="PNG")
     p.set_defaults(func=cmd_arc)
 
+    p = sub.add_parser("animate", help="animate one start of one or several agents under the same noise (GIF/MP4)",
+                       parents=[o["layout"], o["seed"], o["progress"]])
+    p.add_argument("--agent", action="append", help="agent(s) to draw (repeatable; default: normal and hybrid)")
+    p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
+    p.add_argument("--noise", default="0,0", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0,0)")
+    p.add_argument("--seconds", type=POSITIVE, default=10.0, help="run length (default 10)")
+    p.add_argument("--fps", type=POSITIVE, default=20.0, help="frames per second of run time (default 20: one per "
+                                                              "sample)")
+    p.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4")
+    p.set_defaults(func=cmd_animate)
+
     p = sub.add_parser("experiment", help="reproduce a paper figure with tables", parents=[o["seed"], o["progress"]])
     p.add_argument("name", choices=sorted(EXPERIMENTS))
     p.add_argument("--agent", action="append",
-                   help="agent(s) to run (repeatable; default: fig3 normal, fig6 normal and hybrid)")
+                   help="agent(s) to run (repeatable; default: fig3 normal, the others normal and hybrid)")
+    p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
     p.add_argument("--out", default="out", metavar="DIR")
     p.set_defaults(func=cmd_experiment)
 

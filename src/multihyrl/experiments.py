@@ -133,6 +133,25 @@ def fig6(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
                     title="Fig. 6: the paper's four noise settings (eq. 15) on paper-8 and paper-10, 100 starts each")
 
 
+@experiment(default_agents=("normal", "hybrid"))
+def fig9(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: int = 0,
+         progress: bool = True) -> dict:
+    """App. C.2 / Fig. 9: `radii-varied` (radii 0.4-0.9, sets built for 0.5) under the four noise
+    settings of Sec. 5 from the paper's 100 starts."""
+    return run_grid(list(agents), ["radii-varied"], PAPER_NOISE, seed=seed, out=out, stem="fig9",
+                    progress=progress,
+                    title="Fig. 9 (App. C.2): obstacles of radii 0.4-0.9, the paper's four noise settings")
+
+
+@experiment(default_agents=("normal", "hybrid"))
+def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: int = 0, progress: bool = True,
+         runs: int = 200) -> dict:
+    """App. C.1 / Fig. 8: moving obstacles with a switching set point (`multihyrl.moving`)."""
+    from . import moving
+
+    return moving.fig8(out, agents, seed=seed, runs=runs, progress=progress)
+
+
 LAYOUT_GROUPS = ("validation", "holdout")  # shipped random layouts, artifacts/layouts/README.md
 
 

@@ -4,7 +4,9 @@ from .layout import (
     PROPERTIES,
     Layout,
     Oscillation,
+    SetpointSchedule,
     Violation,
+    as_schedule,
     check,
     check_setpoint,
     pose_facing_obstacle,
@@ -13,5 +15,6 @@ from .layout import (
 )
 from .library import NAMED, from_dict, load, names, random_layout, read_file
 
-__all__ = ["PROPERTIES", "Layout", "Oscillation", "Violation", "check", "check_setpoint", "pose_facing_obstacle",
-           "validate", "visible_bound", "NAMED", "from_dict", "load", "names", "random_layout", "read_file"]
+__all__ = ["PROPERTIES", "Layout", "Oscillation", "SetpointSchedule", "as_schedule", "Violation", "check",
+           "check_setpoint", "pose_facing_obstacle", "validate", "visible_bound", "NAMED", "from_dict", "load", "names",
+           "random_layout", "read_file"]

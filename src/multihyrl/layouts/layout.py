@@ -44,6 +44,47 @@ class Oscillation:
         return 2 * math.pi / self.omega
 
 
+@dataclass(frozen=True)
+class SetpointSchedule:
+    """p*(t): `points[k mod M]` during [k T, (k + 1) T), T = `period` (App. C.1 switches between
+    (3, 0.1) and (-3, -0.1) every 10 s). One point with an infinite period is a fixed p*. The
+    controllers, the observation and the events of a sample all use p* at that sample."""
+
+    points: Any  # (M, 2) float32
+    period: float = math.inf  # seconds each point holds
+
+    @classmethod
+    def fixed(cls, setpoint) -> "SetpointSchedule":
+        return cls(points=jnp.asarray(setpoint, jnp.float32).reshape(1, 2))
+
+    @property
+    def n_points(self) -> int:
+        return int(np.shape(self.points)[0])
+
+    def window(self, t):
+        """The index k of the set-point window holding time t (0 for a fixed p*)."""
+        if self.n_points == 1:
+            return jnp.zeros(jnp.shape(t), jnp.int32)
+        return jnp.floor(jnp.asarray(t, jnp.float32) / self.period).astype(jnp.int32)
+
+    def at(self, t):
+        """p* at time t, (..., 2)."""
+        points = jnp.asarray(self.points, jnp.float32)
+        return points[self.window(t) % self.n_points]
+
+    def n_windows(self, duration: float) -> int:
+        """How many set-point windows a run of `duration` seconds meets."""
+        return 1 if self.n_points == 1 else max(1, math.ceil(duration / self.period - 1e-9))
+
+
+jax.tree_util.register_dataclass(SetpointSchedule, data_fields=["points"], meta_fields=["period"])
+
+
+def as_schedule(setpoint) -> SetpointSchedule:
+    """A `SetpointSchedule` as it is, or a fixed one from a point (2,)."""
+    return setpoint if isinstance(setpoint, SetpointSchedule) else SetpointSchedule.fixed(setpoint)
+
+
 def pose_facing_obstacle(layout: "Layout", setpoint, index: int = 0, gap: float = 0.6,
                          turn: float = 0.4) -> tuple[np.ndarray, float]:
     """A pose `gap` in front of obstacle `index`'s boundary on the side of p*, looking at the
@@ -77,6 +118,8 @@ class Layout:
     motion: Callable | None = None
     relaxes: tuple[str, ...] = ()
     max_visible: int | None = None
+    setpoint_cycle: tuple[tuple[float, float], ...] = ()  # App. C.1: p* visited in turn (first = setpoint)
+    setpoint_period: float = math.inf  # seconds each point of the cycle holds
 
     def __post_init__(self):
         if not (_is_concrete(self.centres) and _is_concrete(self.radii) and _is_concrete(self.setpoint)):
@@ -105,6 +148,12 @@ class Layout:
         object.__setattr__(self, "radii", radii.astype(np.float32))
         object.__setattr__(self, "setpoint", setpoint.astype(np.float32))
         object.__setattr__(self, "relaxes", tuple(self.relaxes))
+        cycle = tuple(tuple(float(v) for v in p) for p in self.setpoint_cycle)
+        if cycle and (any(len(p) != 2 for p in cycle) or not np.allclose(cycle[0], setpoint)):
+            raise LayoutError(f"layout '{self.name}': setpoint_cycle must be [x, y] points starting at the setpoint")
+        if cycle and not (math.isfinite(self.setpoint_period) and self.setpoint_period > 0):
+            raise LayoutError(f"layout '{self.name}': setpoint_period must be a finite number > 0")
+        object.__setattr__(self, "setpoint_cycle", cycle)
         _check_geometry(self)
         if self.max_visible is None:
             object.__setattr__(self, "max_visible", visible_bound(self))
@@ -131,6 +180,12 @@ class Layout:
         period = getattr(self.motion, "period", 20.0)
         return np.linspace(0.0, period, n, endpoint=False)
 
+    def schedule(self) -> SetpointSchedule:
+        """p*(t) of this scenario: the cycle if it has one, else the fixed set point."""
+        if not self.setpoint_cycle:
+            return SetpointSchedule.fixed(self.setpoint)
+        return SetpointSchedule(points=np.asarray(self.setpoint_cycle, np.float32), period=self.setpoint_period)
+
     def replace(self, **changes) -> "Layout":
         return dataclasses.replace(self, **changes)
 
@@ -138,20 +193,30 @@ class Layout:
         """The JSON schema of `multihyrl.layouts.load` (see docs/LAYOUTS.md)."""
         out = {
             "name": self.name,
-            "centres": np.asarray(self.centres).tolist(),
-            "radii": np.asarray(self.radii).tolist(),
-            "setpoint": np.asarray(self.setpoint).tolist(),
+            "centres": _shortest(self.centres),
+            "radii": _shortest(self.radii),
+            "setpoint": _shortest(self.setpoint),
         }
         if self.relaxes:
             out["relaxes"] = list(self.relaxes)
+        if self.setpoint_cycle:
+            out["setpoint_cycle"] = [list(p) for p in self.setpoint_cycle]
+            out["setpoint_period"] = self.setpoint_period
         if isinstance(self.motion, Oscillation):
             out["motion"] = {"type": "oscillation", "amplitude": [list(a) for a in self.motion.amplitude],
                              "period": self.motion.period, "phase": list(self.motion.phase)}
         return out
 
 
+def _shortest(values) -> list:
+    """float32 values as the shortest decimals that round-trip (0.1, not 0.10000000149011612)."""
+    arr = np.asarray(values, np.float32)
+    flat = [float(np.format_float_positional(np.float32(v), unique=True)) for v in arr.ravel()]
+    return np.asarray(flat, np.float64).reshape(arr.shape).tolist()
+
+
 _DATA = ("centres", "radii", "setpoint")
-_META = ("name", "motion", "relaxes", "max_visible")
+_META = ("name", "motion", "relaxes", "max_visible", "setpoint_cycle", "setpoint_period")
 
 
 def _flatten(layout: Layout):
@@ -207,7 +272,8 @@ def _check_geometry(layout: Layout) -> None:
         if gap <= 0:
             raise LayoutError(
                 f"layout '{layout.name}': obstacles {i + 1} and {j + 1} overlap (boundary gap {gap:.3f} <= 0)")
-    check_setpoint(layout, layout.setpoint)
+    for point in layout.setpoint_cycle or (layout.setpoint,):
+        check_setpoint(layout, point)
 
 
 def visible_bound(layout: Layout, config: EnvConfig = PAPER) -> int:

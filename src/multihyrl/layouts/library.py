@@ -63,14 +63,16 @@ def _ctf() -> Layout:
 
 
 def _moving() -> Layout:
-    """App. C.1: two obstacles moving vertically, y = c_y + sin(2 pi t / 12 + phi).
+    """App. C.1: two obstacles moving vertically, y = c_y + sin(2 pi t / 12 + phi), phi = (0, pi/2).
 
-    The set point alternates between (3, 0.1) and (-3, -0.1) every 10 s in the experiment;
-    (3, 0.1) is the default. Moving obstacles relax O1, the set point close to them O3.
+    The set point alternates between (3, 0.1) and (-3, -0.1) every 10 s, as the authors' scripts
+    do (the paper's text says "(3, 0.1) to (3, -0.1)"; docs/METHOD.md §13). Moving obstacles
+    relax O1, the set point close to them O3.
     """
     motion = Oscillation(amplitude=((0.0, 1.0), (0.0, 1.0)), omega=2 * math.pi / 12, phase=(0.0, math.pi / 2))
     return Layout(centres=[(-1.5, 0.0), (1.5, 0.0)], radii=0.5, setpoint=(3.0, 0.1), name="moving",
-                  motion=motion, relaxes=("O1", "O3"))
+                  motion=motion, relaxes=("O1", "O3"), setpoint_cycle=((3.0, 0.1), (-3.0, -0.1)),
+                  setpoint_period=10.0)
 
 
 NAMED = {
@@ -93,7 +95,7 @@ def from_dict(data: dict, default_name: str = "custom") -> Layout:
     """A layout from the documented schema (see the module docstring)."""
     if not isinstance(data, dict):
         raise LayoutError(f"layout file must hold a table/object, got {type(data).__name__}")
-    known = {"name", "centres", "radii", "setpoint", "relaxes", "motion"}
+    known = {"name", "centres", "radii", "setpoint", "relaxes", "motion", "setpoint_cycle", "setpoint_period"}
     extra = sorted(set(data) - known)
     if extra:
         raise LayoutError(f"unknown key(s) in layout: {extra}; known keys: {sorted(known)}")
@@ -106,7 +108,9 @@ def from_dict(data: dict, default_name: str = "custom") -> Layout:
     try:
         return Layout(centres=data["centres"], radii=data.get("radii", PAPER.obstacle_radius),
                       setpoint=data.get("setpoint", (0.0, 0.0)), name=name, motion=motion,
-                      relaxes=tuple(data.get("relaxes", ())))
+                      relaxes=tuple(data.get("relaxes", ())),
+                      setpoint_cycle=tuple(tuple(p) for p in data.get("setpoint_cycle", ())),
+                      setpoint_period=float(data.get("setpoint_period", math.inf)))
     except (TypeError, ValueError) as exc:
         raise LayoutError(f"layout '{name}': malformed values ({exc})") from None
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import report
-from ..layouts import Layout
+from ..layouts import Layout, SetpointSchedule, as_schedule
 from ..types import Attack, Controller
 from .noise import SquareWave, stack
 from .simulate import Episodes, SimConfig, simulate
@@ -102,12 +102,14 @@ def episode_json(arr: Episodes, j: int, extra=()) -> dict:
 
 def evaluate(controller: Controller, layout: Layout, attacks: list[Attack], starts, *, seed: int = 0,
              agent: str = "", setpoint=None, cfg: SimConfig = SimConfig()) -> Evaluation:
-    """Every start under every attack, in one batch (settings x starts episodes)."""
-    setpoint = np.asarray(layout.setpoint if setpoint is None else setpoint, np.float32)
+    """Every start under every attack, in one batch (settings x starts episodes). `setpoint`:
+    p* (2,), a `layouts.SetpointSchedule`, or None for the layout's own (its cycle if it has one)."""
+    setpoint = layout.schedule() if setpoint is None else as_schedule(
+        setpoint if isinstance(setpoint, SetpointSchedule) else np.asarray(setpoint, np.float32))
     starts = np.asarray(starts, np.float32)
     n_s, n_a = len(starts), len(attacks)
     batched_attack = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_s, axis=0), stack(list(attacks)))
-    raw = _simulate_jit(controller, layout, jnp.asarray(setpoint), jnp.tile(jnp.asarray(starts), (n_a, 1)),
+    raw = _simulate_jit(controller, layout, setpoint, jnp.tile(jnp.asarray(starts), (n_a, 1)),
                         batched_attack, episode_keys(seed, n_s, n_a), cfg)
     raw = jax.tree_util.tree_map(np.asarray, raw)
     return Evaluation(layout=layout, agent=agent, seed=seed, attacks=list(attacks), starts=starts, raw=raw)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from ..config import EVAL, EnvConfig
 from ..env import error_vector, integrate, render_image_batch_last
-from ..layouts import Layout
+from ..layouts import Layout, as_schedule
 from ..types import Array, Attack, Controller, EpisodeOutcome, Perceived
 
 
@@ -37,6 +37,7 @@ class SimConfig:
     substeps: int = 10  # chords per hold: 5 ms
     record_trajectory: bool = False
     env: EnvConfig = field(default_factory=lambda: EVAL)
+    stop_at_setpoint: bool = True  # False (App. C.1): entering the ball is an arrival, the run goes on
 
     @property
     def n_samples(self) -> int:
@@ -58,6 +59,9 @@ class Motion(NamedTuple):
     end_time: Array  # (B,) float32 s: time of the event, the horizon if none
     path_length: Array  # (B,) float32 m
     min_clearance: Array  # (B,) float32 m: smallest distance to an obstacle boundary
+    hit_obstacle: Array  # (B,) int32: the obstacle of a collision, -1 if none
+    arrival_time: Array  # (B, W) float32 s: first entry into the ball of window w's p* (inf: none)
+    window_distance: Array  # (B, W) float32 m: |p - p*_w| after the last hold of window w (inf: not reached)
 
 
 class SampleCarry(NamedTuple):
@@ -73,6 +77,7 @@ class Trace(NamedTuple):
     """Per-sample records of every episode (with `SimConfig.record_trajectory`), K samples."""
 
     position: Array  # (B, K + 1, 2): the start, then the position after each hold
+    heading: Array  # (B, K + 1)
     action: Array  # (B, K, 2)
     perceived: Array  # (B, K, 2): the perceived position
     logic: Any  # the logic state after each sample, each leaf (B, K, ...)
@@ -90,6 +95,9 @@ class Episodes(NamedTuple):
     min_clearance: Array  # (B,)
     u_r_sign_changes: Array  # (B,) int32: sign flips of the turn rate
     start: Array  # (B, 3): (x, y, theta)
+    hit_obstacle: Array  # (B,) int32: the obstacle of a collision (0-based), -1 if none
+    arrival_time: Array  # (B, W) float32 s: first entry into the ball of each set-point window's p* (inf: none)
+    window_distance: Array  # (B, W) float32 m: distance to each window's p* at the window's last sample
     stats: dict[str, Array]  # `Controller.summary` of the final logic, each (B,)
     trace: Trace | None  # None unless recorded
 
@@ -130,51 +138,65 @@ def _box_exit(a, d, bound):
 def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: Attack, keys,
              cfg: SimConfig = SimConfig()) -> Episodes:
     """Simulate B episodes: starts (B, 3) = (x, y, theta), a batched attack (leading axis B),
-    keys (B, 2) per episode."""
+    keys (B, 2) per episode. `setpoint` is p* (2,) or a `layouts.SetpointSchedule` p*(t): each
+    sample's observation, controller and events use p* at that sample (App. C.1)."""
     env = cfg.env
-    setpoint = jnp.asarray(setpoint, jnp.float32)
+    schedule = as_schedule(setpoint)
+    n_windows = schedule.n_windows(cfg.n_samples * env.dt)
     starts = jnp.asarray(starts, jnp.float32)
     n = starts.shape[0]
     k_ctrl, k_attack = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
     position, heading = starts[:, :2], starts[:, 2]
-    logic = controller.init(k_ctrl, position, heading, layout, setpoint)
+    logic = controller.init(k_ctrl, position, heading, layout, schedule.at(0.0))
     h = env.dt / cfg.substeps
     radii = jnp.asarray(layout.radii, jnp.float32)
 
-    def hold(m: Motion, j, action, t0):
+    def hold(m: Motion, j, action, t0, target, window):
         """One chord of the held arc; ends the episode at the first event on it."""
         nxt, nhead = integrate(m.position, m.heading, action, h)
         d = nxt - m.position
-        centres = layout.centres_at(t0 + (j + 0.5) * h)  # (N, 2)
+        centres = layout.centres_at(t0 + (j + 0.5) * h)  # (N, 2), at the chord's mid-time
         s_obs, close_obs = _first_entry(m.position[:, None, :], d[:, None, :], centres, radii)
         s_col = jnp.min(s_obs, axis=-1)
-        s_goal, _ = _first_entry(m.position, d, setpoint, env.setpoint_radius)
+        s_goal, _ = _first_entry(m.position, d, target, env.setpoint_radius)
         s_out = _box_exit(m.position, d, env.world_bound)
-        s_event = jnp.minimum(jnp.minimum(s_col, s_goal), s_out)
+        goal_first = s_goal <= jnp.minimum(s_col, s_out)
+        s_event = jnp.minimum(s_col, s_out)
+        if cfg.stop_at_setpoint:
+            s_event = jnp.minimum(s_event, s_goal)
         event = jnp.isfinite(s_event) & ~m.done
-        code = jnp.where(s_goal <= jnp.minimum(s_col, s_out), EpisodeOutcome.REACHED,
-                         jnp.where(s_col <= s_out, EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS))
+        code = jnp.where(s_col <= s_out, EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS)
+        if cfg.stop_at_setpoint:
+            code = jnp.where(goal_first, EpisodeOutcome.REACHED, code)
         frac = jnp.where(event, s_event, 1.0)
         live = ~m.done
         end = m.position + frac[:, None] * d
         seg_clear = jnp.min(close_obs - radii, axis=-1)
+        arrive = live & jnp.isfinite(s_goal) & goal_first
+        this_window = jnp.arange(n_windows) == window
+        first_arrival = arrive[:, None] & this_window & ~jnp.isfinite(m.arrival_time)
         return Motion(position=jnp.where(live[:, None], end, m.position),
                       heading=jnp.where(live & ~event, nhead, m.heading),
                       done=m.done | event,
                       outcome=jnp.where(event, code, m.outcome),
                       end_time=jnp.where(event, t0 + (j + frac) * h, m.end_time),
                       path_length=m.path_length + jnp.where(live, frac * jnp.linalg.norm(d, axis=-1), 0.0),
-                      min_clearance=jnp.where(live, jnp.minimum(m.min_clearance, seg_clear), m.min_clearance)), None
+                      min_clearance=jnp.where(live, jnp.minimum(m.min_clearance, seg_clear), m.min_clearance),
+                      hit_obstacle=jnp.where(event & (code == EpisodeOutcome.COLLISION),
+                                             jnp.argmin(s_obs, axis=-1).astype(jnp.int32), m.hit_obstacle),
+                      arrival_time=jnp.where(first_arrival, (t0 + (j + s_goal) * h)[:, None], m.arrival_time),
+                      window_distance=m.window_distance), None
 
     def sample(c: SampleCarry, k):
         m = c.motion
         t = k * env.dt
+        target, window = schedule.at(t), schedule.window(t)
         dp, dth = jax.vmap(lambda a, key, p, th, lg: a.perturbation(k, jax.random.fold_in(key, k), p, th,
                                                                     controller, lg))(
             attack, k_attack, m.position, m.heading, c.logic)
         p_seen, th_seen = m.position + dp, m.heading + dth
-        obs = perceive(layout, setpoint, p_seen, th_seen, t, env)
-        action, new_logic = controller.act(c.logic, obs, p_seen, th_seen, t, layout, setpoint)
+        obs = perceive(layout, target, p_seen, th_seen, t, env)
+        action, new_logic = controller.act(c.logic, obs, p_seen, th_seen, t, layout, target)
         action = jnp.clip(action, -1.0, 1.0)
         done = m.done
         logic = jax.tree_util.tree_map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), b, a),
@@ -182,28 +204,36 @@ def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: A
         sign = jnp.sign(action[:, 1])
         flip = (sign != 0) & (c.last_turn_sign != 0) & (sign != c.last_turn_sign) & ~done
         last_sign = jnp.where((sign != 0) & ~done, sign, c.last_turn_sign)
-        m, _ = jax.lax.scan(lambda mm, j: hold(mm, j, action, t), m, jnp.arange(cfg.substeps))
-        record = (m.position, action, p_seen, logic) if cfg.record_trajectory else ()
+        m, _ = jax.lax.scan(lambda mm, j: hold(mm, j, action, t, target, window), m, jnp.arange(cfg.substeps))
+        in_window = (jnp.arange(n_windows) == window)[None, :] & ~done[:, None]
+        distance = jnp.linalg.norm(m.position - target, axis=-1)[:, None]
+        m = m._replace(window_distance=jnp.where(in_window, distance, m.window_distance))
+        record = (m.position, m.heading, action, p_seen, logic) if cfg.record_trajectory else ()
         return SampleCarry(m, logic, last_sign, c.turn_sign_changes + flip), record
 
     init_clear = jnp.min(jnp.linalg.norm(position[:, None] - layout.centres_at(0.0), axis=-1) - radii, axis=-1)
     motion = Motion(position=position, heading=heading, done=jnp.zeros(n, bool), outcome=jnp.zeros(n, jnp.int32),
                     end_time=jnp.full(n, cfg.n_samples * env.dt, jnp.float32), path_length=jnp.zeros(n, jnp.float32),
-                    min_clearance=init_clear)
+                    min_clearance=init_clear, hit_obstacle=jnp.full(n, -1, jnp.int32),
+                    arrival_time=jnp.full((n, n_windows), jnp.inf, jnp.float32),
+                    window_distance=jnp.full((n, n_windows), jnp.inf, jnp.float32))
     carry = SampleCarry(motion, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
     final, records = jax.lax.scan(sample, carry, jnp.arange(cfg.n_samples))
     m = final.motion
-    final_distance = jnp.linalg.norm(m.position - setpoint, axis=-1)
+    last_target = schedule.at(jnp.minimum(m.end_time, (cfg.n_samples - 1) * env.dt))  # p* of the last sample
+    final_distance = jnp.linalg.norm(m.position - last_target, axis=-1)
     outcome = jnp.where(m.done, m.outcome, jnp.where(final_distance <= cfg.settle_radius, EpisodeOutcome.SETTLED,
                                                      EpisodeOutcome.STUCK))
     trace = None
     if cfg.record_trajectory:
-        positions, actions, perceived, logics = records
+        positions, headings, actions, perceived, logics = records
         batch_first = lambda x: jnp.moveaxis(x, 0, 1)  # noqa: E731
         trace = Trace(position=jnp.concatenate([position[:, None], batch_first(positions)], axis=1),
+                      heading=jnp.concatenate([heading[:, None], batch_first(headings)], axis=1),
                       action=batch_first(actions), perceived=batch_first(perceived),
                       logic=jax.tree_util.tree_map(batch_first, logics))
     return Episodes(outcome=outcome, time=m.end_time, final_position=m.position, final_heading=m.heading,
                     final_distance=final_distance, path_length=m.path_length, min_clearance=m.min_clearance,
-                    u_r_sign_changes=final.turn_sign_changes, start=starts, stats=controller.summary(final.logic),
-                    trace=trace)
+                    u_r_sign_changes=final.turn_sign_changes, start=starts, hit_obstacle=m.hit_obstacle,
+                    arrival_time=m.arrival_time, window_distance=m.window_distance,
+                    stats=controller.summary(final.logic), trace=trace)
