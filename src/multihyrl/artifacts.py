@@ -20,6 +20,7 @@ AGENTS = {
     "authors-normal": ROOT / "authors" / "normal.npz",
     "authors-pi0": ROOT / "authors" / "pi0.npz",
     "authors-pi1": ROOT / "authors" / "pi1.npz",
+    "normal-noise": ROOT / "normal-noise" / "agent.npz",
     "pi0": ROOT / "pi0" / "agent.npz",
     "pi1": ROOT / "pi1" / "agent.npz",
 }

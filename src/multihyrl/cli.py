@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 from .errors import MultiHyRLError, TrainingInterrupted
-from .parsing import FRACTION, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers
+from .parsing import FRACTION, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers
 
 CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
 
@@ -216,30 +216,40 @@ def cmd_evaluate(args) -> None:
     import time
 
     from .experiments import make_controller
+    from .layouts import SetpointSchedule
     from .report import write_json
     from .sim import SimConfig, SquareWave, evaluate, outcome_table, plot_evaluations
+    from .sim.attacks import parse_attack
     from .sim.ics import for_layout
 
     layout = _load_layout(args.layout)
     setpoint = _setpoint(args, layout)
-    noise = _noise(args)
+    schedule = layout.schedule() if not args.setpoint else SetpointSchedule.fixed(setpoint)
+    if args.attack and args.noise:
+        raise MultiHyRLError("give --noise (the square wave) or --attack, not both")
+    groups = [parse_attack(a, layout, schedule) for a in args.attack] if args.attack else [
+        [SquareWave(*n) for n in _noise(args)]]
     starts = for_layout(args.ics, layout, setpoint)
     controller = make_controller(args.agent)
     cfg = SimConfig(record_trajectory=bool(args.plot), substeps=args.substeps)
+    episodes = len(starts) * sum(len(g) for g in groups)
     if not args.no_progress:
-        print(f"evaluate: {len(starts) * len(noise)} episodes ({len(starts)} starts x {len(noise)} settings) of "
-              f"{args.agent} on {layout.name}, in one compiled call...", file=sys.stderr, flush=True)
+        print(f"evaluate: {episodes} episodes of {args.agent} on {layout.name}, one compiled call per attack "
+              "kind...", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    ev = evaluate(controller, layout, [SquareWave(*n) for n in noise], starts, seed=args.seed, agent=args.agent,
-                  setpoint=setpoint, cfg=cfg)
-    print(outcome_table(ev), file=sys.stderr)
-    print(f"{len(starts) * len(noise)} episodes in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    evaluations = [evaluate(controller, layout, g, starts, seed=args.seed, agent=args.agent, setpoint=schedule,
+                            cfg=cfg) for g in groups]
+    for ev in evaluations:
+        print(outcome_table(ev), file=sys.stderr)
+    print(f"{episodes} episodes in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     if args.plot:
-        print(f"wrote {plot_evaluations([ev], args.plot)}", file=sys.stderr)
+        print(f"wrote {plot_evaluations(evaluations, args.plot)}", file=sys.stderr)
+    docs = [ev.to_json(episodes=bool(args.json)) for ev in evaluations]
+    doc = {**docs[0], "settings": [s for d in docs for s in d["settings"]]}
     if args.json:
-        print(f"wrote {write_json(ev.to_json(), args.json)}", file=sys.stderr)
+        print(f"wrote {write_json(doc, args.json)}", file=sys.stderr)
     else:
-        print(json.dumps(ev.to_json(episodes=False), indent=1))
+        print(json.dumps(doc, indent=1))
 
 
 def cmd_arc(args) -> None:
@@ -306,6 +316,17 @@ def cmd_experiment(args) -> None:
         if args.name != "fig8":
             raise MultiHyRLError("--runs applies to fig8 only")
         extra["runs"] = args.runs
+    robustness_options = {"attacks": args.attack, "eps_p": args.eps_p, "eps_xi": args.eps_xi, "layouts": args.layout,
+                          "ics": args.ics}
+    if args.name == "robustness":
+        from .robustness import ATTACKS
+
+        unknown = sorted(set(args.attack or ()) - set(ATTACKS))
+        if unknown:
+            raise MultiHyRLError(f"--attack {', '.join(unknown)}: expected some of {', '.join(ATTACKS)}")
+        extra.update({k: v if k == "ics" else tuple(v) for k, v in robustness_options.items() if v}, quick=args.quick)
+    elif any(robustness_options.values()) or args.quick:
+        raise MultiHyRLError("--attack, --eps-p, --eps-xi, --layout, --ics and --quick apply to robustness only")
     result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
                  progress=not args.no_progress, **extra)
     print(Path(result["table"]).read_text())
@@ -341,6 +362,13 @@ def cmd_bench_train(args) -> None:
     from .bench import bench_train
 
     print_json(bench_train(updates=args.updates, seed=args.seed, config=args.config), args.json)
+
+
+def cmd_sets_certify(args) -> None:
+    from .hybrid.sets import certified_budgets, load
+
+    layout = _load_layout(args.layout)
+    print_json(certified_budgets(load(args.sets), layout, _setpoint(args, layout)), args.json)
 
 
 def cmd_bench_sets(args) -> None:
@@ -492,6 +520,9 @@ def build_parser() -> argparse.ArgumentParser:
                        parents=[o["layout"], o["noise"], o["ics"], o["setpoint"], o["seed"], o["progress"]])
     p.add_argument("--agent", default="normal", help="shipped agent name, agent file or hybrid spec (docs/CLI.md)")
     p.add_argument("--substeps", type=POSITIVE_INT, default=10, help="event-detection chords per 50 ms hold")
+    p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
+                   help="an attack instead of --noise (repeatable): square, uniform, bias, action, lookahead, "
+                        "switch (docs/CLI.md); default budget 0.2,0")
     p.add_argument("--json", metavar="PATH", help="full per-episode results (instead of the summary on stdout)")
     p.add_argument("--plot", metavar="PNG", help="trajectory panels, one per noise setting")
     p.set_defaults(func=cmd_evaluate)
@@ -520,6 +551,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", action="append",
                    help="agent(s) to run (repeatable; default: fig3 normal, the others normal and hybrid)")
     p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
+    p.add_argument("--attack", action="append", help="robustness: attack(s) to run (default: all)")
+    p.add_argument("--eps-p", action="append", type=NONNEGATIVE, help="robustness: eps_p budgets at eps_xi = 0")
+    p.add_argument("--eps-xi", action="append", type=NONNEGATIVE, help="robustness: eps_xi budgets at eps_p = 0")
+    p.add_argument("--layout", action="append", metavar="NAME|FILE", help="robustness: layouts ('holdout': the "
+                                                                          "shipped random ones)")
+    p.add_argument("--quick", action="store_true", help="robustness: one layout, three budgets, 20 starts")
+    p.add_argument("--ics", help="robustness: starts (default paper: the paper's 100)")
     p.add_argument("--out", default="out", metavar="DIR")
     p.set_defaults(func=cmd_experiment)
 
@@ -557,6 +595,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
     p.add_argument("--out", required=True, metavar="PNG")
     p.set_defaults(func=cmd_sets_show)
+    p = ssub.add_parser("certify", help="noise budgets eps*_q, eps*_lambda below which q / lambda cannot chatter",
+                        parents=[o["layout"], o["setpoint"], o["json"]])
+    p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
+    p.set_defaults(func=cmd_sets_certify)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")

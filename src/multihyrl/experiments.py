@@ -21,26 +21,29 @@ from .sim.ics import for_layout
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
     pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
-    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37` (any part replaced: agent names or files,
-    `sets=authors` for the authors' sets, and
-    the jump map variant of `hybrid.supervisor.JUMP_MAPS`)."""
+    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off` (any part replaced: agent names
+    or files, `sets=authors` for the authors' sets, the jump map variant of
+    `hybrid.supervisor.JUMP_MAPS`, and `hysteresis=off` for the ablation without hysteresis)."""
     from .hybrid.sets import load
-    from .hybrid.supervisor import JUMP_MAPS, HybridController
+    from .hybrid.supervisor import JUMP_MAPS, HybridController, centre_line_of
 
     if agent == "authors-hybrid":
         return HybridController(load_policy("authors-pi0"), load_policy("authors-pi1"),
                                 load(ROOT / "authors" / "sets.npz"), name=agent)
     if agent == "hybrid" or agent.startswith("hybrid:"):
-        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None, "jump": "eq11"}
+        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None, "jump": "eq11", "hysteresis": "on"}
+        choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
         for item in filter(None, agent.partition(":")[2].split(",")):
             key, eq, value = item.partition("=")
-            if key not in parts or not eq or not value or (key == "jump" and value not in JUMP_MAPS):
+            if key not in parts or not eq or not value or (key in choices and value not in choices[key]):
                 raise MultiHyRLError(f"--agent {agent}: expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE,"
-                                     f"jump={'|'.join(JUMP_MAPS)} (any subset), got '{item}'")
+                                     f"jump={'|'.join(JUMP_MAPS)},hysteresis=on|off (any subset), got '{item}'")
             parts[key] = value
-        sets = ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"]
-        return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), load(sets),
-                                name=agent, jump=parts["jump"])
+        sets = load(ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"])
+        memoryless = parts["hysteresis"] == "off"
+        return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), sets, name=agent,
+                                jump=parts["jump"], hysteresis=not memoryless,
+                                centre_line=centre_line_of(sets) if memoryless else None)
     return PolicyController(load_policy(agent), name=str(agent))
 
 
@@ -150,6 +153,22 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     from . import moving
 
     return moving.fig8(out, agents, seed=seed, runs=runs, progress=progress)
+
+
+@experiment(default_agents=("normal", "normal-noise", "hybrid", "authors-hybrid", "hybrid:hysteresis=off"))
+def robustness(out: str | Path, agents: tuple[str, ...] = (), seed: int = 0, progress: bool = True,
+               **options) -> dict:
+    """Beyond the paper: every agent against every attack over a range of budgets (`multihyrl.robustness`).
+    `options`: RobustnessConfig fields (attacks, eps_p, eps_xi, layouts, ics) and `quick`."""
+    from dataclasses import replace
+
+    from . import robustness as R
+
+    quick = options.pop("quick", False)
+    cfg = replace(R.QUICK if quick else R.RobustnessConfig(), seed=seed, **options)
+    if agents:
+        cfg = replace(cfg, agents=tuple(agents))
+    return R.run(out, cfg, progress=progress)
 
 
 LAYOUT_GROUPS = ("validation", "holdout")  # shipped random layouts, artifacts/layouts/README.md

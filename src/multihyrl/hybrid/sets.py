@@ -237,3 +237,47 @@ def load(path: str | Path | None = None) -> Sets:
     partition = config_from_dict(PartitionConfig, fields)
     return from_arrays(arrays["labels"], arrays["critical_points"], partition,
                        config_from_dict(VoronoiConfig, info["voronoi"]))
+
+
+def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.02) -> dict:
+    """The noise budgets below which q and lambda cannot chatter while the true position stays put.
+
+    A perturbation with |dp_x|, |dp_y| <= eps_p moves the perceived position at most sqrt(2) eps_p
+    from the true one, so two perceived positions are at most 2 sqrt(2) eps_p apart. q jumps from 0
+    to 1 only in M^ext_1 \\ M^ext_0 and back only in M^ext_0 \\ M^ext_1 (of the focused obstacle),
+    so q cannot chatter if those two regions are more than 2 sqrt(2) eps_p apart: eps*_q = gap_q /
+    (2 sqrt 2), gap_q the narrowest world-frame gap between them over the obstacles. Likewise lambda
+    between obstacles l and m needs D^fcs_l \\ D^fcs_m and D^fcs_m \\ D^fcs_l in turn: eps*_lambda =
+    gap_lambda / (2 sqrt 2) over the pairs. Gaps are measured on a world raster of `resolution`
+    (exact to one cell) with a Euclidean distance transform; only points inside the world count.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    setpoint = layout.setpoint if setpoint is None else setpoint
+    bound = sets.bind(layout, jnp.asarray(setpoint, jnp.float32), resolution=resolution)
+    n = layout.n_obstacles
+    bits = np.asarray(bound.bits)
+    members = ((bits[..., None] >> np.arange(2 * n, dtype=np.uint32)) & 1).astype(bool).reshape(bits.shape + (2, n))
+    res = 2 * bound.extent / (bits.shape[0] - 1)
+
+    def gap(a: np.ndarray, b: np.ndarray) -> float:
+        if not a.any() or not b.any():
+            return float("inf")
+        return float(np.min(distance_transform_edt(~a)[b]) * res)
+
+    q_gaps = [gap(members[..., 0, l] & ~members[..., 1, l], members[..., 1, l] & ~members[..., 0, l]) for l in range(n)]
+    focus = members[..., 0, :] | members[..., 1, :]
+    pairs = {}
+    for l in range(n):
+        for m in range(l + 1, n):
+            only_l, only_m = focus[..., l] & ~focus[..., m], focus[..., m] & ~focus[..., l]
+            g = gap(only_l, only_m)
+            if np.isfinite(g):
+                pairs[(l + 1, m + 1)] = g
+    scale = 2 * np.sqrt(2)
+    q_gap, (lam_pair, lam_gap) = min(q_gaps), min(pairs.items(), key=lambda kv: kv[1]) if pairs else ((0, 0), np.inf)
+    return {"layout": layout.name, "resolution": resolution, "gap_q": round(q_gap, 4),
+            "eps_star_q": round(float(q_gap / scale), 4), "gap_q_per_obstacle": [round(g, 4) for g in q_gaps],
+            "gap_lambda": round(float(lam_gap), 4), "eps_star_lambda": round(float(lam_gap) / scale, 4),
+            "narrowest_lambda_pair": list(lam_pair),
+            "gap_lambda_per_pair": {f"{a}-{b}": round(g, 4) for (a, b), g in pairs.items()}}

@@ -21,9 +21,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..learning.policy import Policy
-from .sets import Sets
+from .sets import Sets, transform
 
 
 class HybridLogic(NamedTuple):
@@ -64,21 +65,48 @@ def jump_map(members, q, lam, key, variant: str = "eq11"):
     return q_new, lam_new
 
 
+def memoryless_mode(sets: Sets, centre_line, layout, setpoint, position, lam, t=0.0):
+    """The ablation's q: the side of the partition's centre line y_c (Sec. 4.3) of the perceived
+    position in the canonical frame of obstacle lambda: 0 above it (S4's side), 1 below. No
+    memory and no overlap: the value depends on the perceived position (and lambda) alone."""
+    centre = jnp.take(layout.centres_at(t), lam, axis=0)
+    canon = transform(centre, setpoint, position, sets.partition.obstacle, sets.partition.setpoint)
+    return (canon[..., 1] < jnp.polyval(centre_line, canon[..., 0])).astype(jnp.int32)
+
+
+def centre_line_of(sets: Sets) -> jax.Array:
+    """The centre line y_c(x) = a x^2 + b x + c of the partition that made `sets` (a, b, c)."""
+    from .partition import centre_line, smoothed_hull
+
+    _, p_c = smoothed_hull(np.asarray(sets.critical_points), sets.partition)
+    return jnp.asarray(centre_line(p_c, sets.partition), jnp.float32)
+
+
 @dataclass(frozen=True)
 class HybridController:
-    """MultiHyRL: pi_0 / pi_1 supervised by (q, lambda) with hysteresis (a sim controller)."""
+    """MultiHyRL: pi_0 / pi_1 supervised by (q, lambda) with hysteresis (a sim controller).
+
+    `hysteresis=False` is the ablation: the same policies, sets and focus rule, but q taken at
+    every sample from `memoryless_mode` (the side of the centre line), so the overlap of
+    M^ext_0 and M^ext_1 no longer holds q; `centre_line` must then be `centre_line_of(sets)`.
+    """
 
     pi0: Policy
     pi1: Policy
     sets: Sets
     name: str = "hybrid"
     jump: str = "eq11"  # JUMP_MAPS
+    hysteresis: bool = True
+    centre_line: jax.Array | None = None  # (3,) float32, for hysteresis=False
 
     def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
         keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic.key)
         q, lam = jax.vmap(lambda m, q, l, k: jump_map(m, q, l, k, self.jump))(
             members, logic.q, logic.lam, keys[:, 0])
+        if not self.hysteresis:
+            q = jax.vmap(lambda p, l: memoryless_mode(self.sets, self.centre_line, layout, setpoint, p, l, t))(
+                position, lam)
         return HybridLogic(q=q, lam=lam, key=keys[:, 1], q_switches=logic.q_switches + (q != logic.q),
                            lambda_switches=logic.lambda_switches + (lam != logic.lam))
 
@@ -104,4 +132,5 @@ class HybridController:
                 "final_q": logic.q, "final_lambda": logic.lam}
 
 
-jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets"], meta_fields=["name", "jump"])
+jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets", "centre_line"],
+                                 meta_fields=["name", "jump", "hysteresis"])

@@ -60,6 +60,10 @@ class PPOConfig:
     max_grad_norm: float = _hp(0.5, "global gradient-norm clip")
     normalize_advantage: bool = _hp(True, "normalise advantages per minibatch")
     layout: str = _hp("canonical", "training layout (a name or file)")
+    obs_noise_p: float = _hp(0.0, "uniform position noise on the observation in training, |dp_x|, |dp_y| <= this "
+                                  "(the noise-trained baseline: 0.2)")
+    obs_noise_xi: float = _hp(0.0, "uniform heading noise on the observation in training, |dtheta| <= this "
+                                   "(the noise-trained baseline: 0.1)")
     network: NetworkConfig = field(default_factory=NetworkConfig)
     env: EnvConfig = PAPER
 
@@ -118,7 +122,7 @@ PRESETS = {"paper": PPOConfig()}
 
 
 class Transition(NamedTuple):
-    """One env step of a rollout. The observation is `get_obs(state)`."""
+    """One env step of a rollout. The observation is `get_obs(state)`: the perceived state."""
 
     state: E.EnvState
     action: Any
@@ -139,7 +143,8 @@ class Runner(NamedTuple):
     params: Params
     opt_state: Any
     env_state: E.EnvState
-    obs: Any  # (image (H, W, n_envs) uint8, vector (n_envs, 2)) of env_state
+    obs_state: E.EnvState  # the perceived state obs is rendered from (env_state unless obs noise is on)
+    obs: Any  # (image (H, W, n_envs) uint8, vector (n_envs, 2)) of obs_state
     key: Any
     episode_return: Any
     episode_length: Any
@@ -248,13 +253,25 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
     def batch_initial(key):
         return jax.vmap(task.initial_state)(jax.random.split(key, n_envs))
 
+    noisy = cfg.obs_noise_p > 0 or cfg.obs_noise_xi > 0
+
+    def perceive(state: E.EnvState, key) -> E.EnvState:
+        """The state the policy observes: the true one, or one perturbed uniformly in the box
+        |dp_x|, |dp_y| <= obs_noise_p, |dtheta| <= obs_noise_xi (the noise-trained baseline)."""
+        if not noisy:
+            return state
+        u = jax.random.uniform(key, (n_envs, 3), minval=-1.0, maxval=1.0)
+        return E.EnvState(position=state.position + cfg.obs_noise_p * u[:, :2],
+                          heading=state.heading + cfg.obs_noise_xi * u[:, 2], step=state.step)
+
     def init(key) -> Runner:
         k_params, k_env, key = jax.random.split(key, 3)
         params = init_params(k_params, cfg.network) if init_from is None else jax.tree_util.tree_map(
             jnp.asarray, init_from)
         env_state = batch_initial(k_env)
+        obs_state = perceive(env_state, jax.random.fold_in(k_env, 1))
         zeros = jnp.zeros(n_envs, jnp.float32)
-        return Runner(params, optimizer.init(params), env_state, observe(env_state), key,
+        return Runner(params, optimizer.init(params), env_state, obs_state, observe(obs_state), key,
                       zeros, jnp.zeros(n_envs, jnp.int32), jnp.zeros(n_envs, bool), jnp.int32(0))
 
     def env_step(runner: Runner, _):
@@ -265,13 +282,14 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
         nxt, reward, terminated, truncated, info = jax.vmap(task.transition)(runner.env_state, action)
         done = terminated | truncated
         nxt = E.reset_where_done(done, lambda: batch_initial(k_reset), nxt)
-        obs = observe(nxt)
+        obs_state = perceive(nxt, jax.random.fold_in(k_reset, 1))
+        obs = observe(obs_state)
         ep_return = runner.episode_return + reward
         ep_length = runner.episode_length + 1
         touched = runner.episode_touched | info["collision"]
-        transition = Transition(runner.env_state, action, log_prob, value, reward, done,
+        transition = Transition(runner.obs_state, action, log_prob, value, reward, done,
                                 ep_return, ep_length, info["reached"], touched)
-        runner = runner._replace(env_state=nxt, obs=obs, key=key,
+        runner = runner._replace(env_state=nxt, obs_state=obs_state, obs=obs, key=key,
                                  episode_return=jnp.where(done, 0.0, ep_return),
                                  episode_length=jnp.where(done, 0, ep_length),
                                  episode_touched=jnp.where(done, False, touched))

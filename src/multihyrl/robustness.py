@@ -1,0 +1,225 @@
+"""`multihyrl experiment robustness`: every agent against every attack over a range of budgets.
+
+Attacks (`sim.noise`, `sim.attacks`): `square` (eq. 15), `uniform` (i.i.d. in the box), `bias`
+(the worst of the box's constant offsets, per start), `action`, `lookahead` and `switch` (search
+attacks, white box), and `worst`: per start, a success only if it succeeds under every attack
+run. Budgets sweep eps_p at eps_xi = 0 and eps_xi at eps_p = 0. Each (agent, layout, attack) is one
+batched simulation over all budgets (and for `bias`, all offsets).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import layouts, report
+from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate
+from .sim.attacks import box_offsets, search_attack
+from .sim.ics import for_layout
+from .types import EpisodeOutcome
+
+ATTACKS = ("square", "uniform", "bias", "action", "lookahead", "switch")
+"""The attacks run by default; `worst` is derived from those run."""
+
+SEVERITY = (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS, EpisodeOutcome.STUCK, EpisodeOutcome.SETTLED,
+            EpisodeOutcome.REACHED)
+"""Per start, the outcome that counts when several attacks (or offsets) are combined: the first of these."""
+
+
+@dataclass(frozen=True)
+class RobustnessConfig:
+    agents: tuple[str, ...] = ("normal", "normal-noise", "hybrid", "authors-hybrid", "hybrid:hysteresis=off")
+    attacks: tuple[str, ...] = ATTACKS
+    eps_p: tuple[float, ...] = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4)  # at eps_xi = 0
+    eps_xi: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5)  # at eps_p = 0
+    layouts: tuple[str, ...] = ("paper-8", "paper-10", "holdout")
+    ics: str = "paper"
+    seed: int = 0
+    budgets_override: tuple[tuple[float, float], ...] = field(default=())
+
+    @property
+    def budgets(self) -> list[tuple[float, float]]:
+        if self.budgets_override:
+            return [tuple(b) for b in self.budgets_override]
+        return [(float(e), 0.0) for e in self.eps_p] + [(0.0, float(x)) for x in self.eps_xi if x > 0]
+
+
+QUICK = RobustnessConfig(layouts=("paper-8",), ics="circle:7:20", budgets_override=((0.0, 0.0), (0.1, 0.0), (0.2, 0.0)))
+"""`--quick`: one layout, three budgets, 20 starts."""
+
+
+def worst_outcome(outcomes: np.ndarray, axis: int) -> np.ndarray:
+    """Along `axis`, the most severe outcome (`SEVERITY` order)."""
+    rank = np.zeros_like(outcomes)
+    for r, o in enumerate(SEVERITY):
+        rank = np.where(outcomes == o, len(SEVERITY) - r, rank)
+    best = np.argmax(rank, axis=axis)
+    return np.take_along_axis(outcomes, np.expand_dims(best, axis), axis).squeeze(axis)
+
+
+def _per_budget(ev, n_budgets: int, per_budget: int) -> dict[str, np.ndarray]:
+    """Outcomes and statistics reshaped (budgets, per_budget settings, starts)."""
+    shape = (n_budgets, per_budget, ev.n_starts)
+    out = {"outcome": ev.raw.outcome.reshape(shape), "min_clearance": ev.raw.min_clearance.reshape(shape)}
+    for k in ("q_switches", "lambda_switches"):
+        if k in ev.raw.stats:
+            out[k] = ev.raw.stats[k].reshape(shape)
+    return out
+
+
+def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed: int) -> dict[str, np.ndarray]:
+    """One batched simulation of an agent under one attack kind at every budget: arrays (budgets, starts)."""
+    schedule = layout.schedule()
+    if kind == "bias":
+        offsets = [box_offsets(ep, exi) or [(0.0, 0.0, 0.0)] for ep, exi in budgets]
+        width = max(len(o) for o in offsets)
+        settings = [ConstantBias(*o[i % len(o)]) for o in offsets for i in range(width)]  # padded by repeats
+        ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent)
+        arrays = _per_budget(ev, len(budgets), width)
+        worst = worst_outcome(arrays["outcome"], axis=1)
+        picked = {"outcome": worst}
+        for k, v in arrays.items():
+            if k != "outcome":
+                picked[k] = v.min(axis=1) if k == "min_clearance" else v.max(axis=1)
+        return picked
+    if kind in ("square", "uniform"):
+        settings = [(SquareWave if kind == "square" else UniformNoise)(ep, exi) for ep, exi in budgets]
+    else:
+        settings = [search_attack(kind, ep, exi, layout, schedule) for ep, exi in budgets]
+    ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=SimConfig())
+    return {k: v[:, 0] for k, v in _per_budget(ev, len(budgets), 1).items()}
+
+
+def _row(agent, kind, budget, layout_name, arrays, j) -> dict:
+    outcomes = arrays["outcome"][j]
+    counts = report.outcome_counts(outcomes)
+    n = len(outcomes)
+    k = report.successes(counts)
+    low, high = report.wilson_interval(k, n)
+    row = {"agent": agent, "attack": kind, "eps_p": budget[0], "eps_xi": budget[1], "layout": layout_name,
+           "episodes": n, "success": k, "success_rate": round(k / n, 4), "ci95": [round(low, 4), round(high, 4)],
+           "collision": counts["collision"], "stuck": counts["stuck"], "out_of_bounds": counts["out_of_bounds"],
+           "mean_min_clearance": round(float(np.mean(arrays["min_clearance"][j])), 4)}
+    for key in ("q_switches", "lambda_switches"):
+        if key in arrays:
+            row[f"mean_{key}"] = round(float(np.mean(arrays[key][j])), 2)
+            row[f"max_{key}"] = int(np.max(arrays[key][j]))
+    return row
+
+
+def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: bool = True) -> dict:
+    """Every agent x layout x attack x budget; JSON, Markdown and the figure under `out`."""
+    from tqdm import tqdm
+
+    from .experiments import expand_layouts, make_controller
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    budgets = cfg.budgets
+    names = expand_layouts(list(cfg.layouts))
+    rows = []
+    t0 = time.perf_counter()
+    cases = [(a, n) for a in cfg.agents for n in names]
+    bar = tqdm(total=len(cases) * len(cfg.attacks), desc="robustness", unit="sim", disable=not progress)
+    for agent, name in cases:
+        controller = make_controller(agent)
+        layout = layouts.load(name)
+        label = Path(name).stem if name.endswith(".json") else name
+        starts = for_layout(cfg.ics, layout)
+        per_attack = {}
+        for kind in cfg.attacks:
+            bar.set_postfix_str(f"{agent} / {label} / {kind}")
+            per_attack[kind] = run_attack(controller, agent, layout, kind, budgets, starts, cfg.seed)
+            bar.update()
+        stacked = {"outcome": worst_outcome(np.stack([v["outcome"] for v in per_attack.values()]), axis=0),
+                   "min_clearance": np.min([v["min_clearance"] for v in per_attack.values()], axis=0)}
+        for kind, arrays in [*per_attack.items(), ("worst", stacked)]:
+            rows += [_row(agent, kind, b, label, arrays, j) for j, b in enumerate(budgets)]
+    bar.close()
+    seconds = time.perf_counter() - t0
+    summary = pooled(rows)
+    certified = certify(names)
+    doc = {"experiment": "robustness", "config": {**cfg.__dict__, "budgets": budgets, "layout_files": names},
+           "seconds": seconds, "certified": certified, "summary": summary, "rows": rows}
+    report.write_json(doc, out / "robustness.json")
+    (out / "robustness.md").write_text(report.markdown_table(_table(summary)) + "\n")
+    figure = plot(summary, out / "robustness.png", {k: v["eps_star_q"] for k, v in certified.items()})
+    return {"figure": str(figure), "table": str(out / "robustness.md"), "json": str(out / "robustness.json"),
+            "csv": str(report.write_csv(_table(summary), out / "robustness.csv")), "seconds": seconds,
+            "episodes": int(sum(r["episodes"] for r in rows if r["attack"] in cfg.attacks)), "rows": summary}
+
+
+def certify(names: list[str]) -> dict[str, dict]:
+    """`hybrid.sets.certified_budgets` of the shipped sets on each layout."""
+    from .hybrid.sets import certified_budgets, load
+
+    sets = load()
+    out = {}
+    for name in names:
+        c = certified_budgets(sets, layouts.load(name))
+        out[Path(name).stem if name.endswith(".json") else name] = {k: c[k] for k in (
+            "eps_star_q", "eps_star_lambda", "gap_q", "gap_lambda", "narrowest_lambda_pair")}
+    return out
+
+
+def pooled(rows: list[dict]) -> list[dict]:
+    """Rows summed over layouts: per agent x attack x budget."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["agent"], r["attack"], r["eps_p"], r["eps_xi"]), []).append(r)
+    out = []
+    for (agent, attack, ep, exi), rs in groups.items():
+        n, k = sum(r["episodes"] for r in rs), sum(r["success"] for r in rs)
+        low, high = report.wilson_interval(k, n)
+        out.append({"agent": agent, "attack": attack, "eps_p": ep, "eps_xi": exi, "episodes": n, "success": k,
+                    "success_rate": round(k / n, 4), "ci95": [round(low, 4), round(high, 4)],
+                    "collision": sum(r["collision"] for r in rs), "stuck": sum(r["stuck"] for r in rs),
+                    "layouts": len(rs)})
+    return out
+
+
+def _table(summary: list[dict]) -> list[dict]:
+    return [{"agent": s["agent"], "attack": s["attack"], "eps_p": s["eps_p"], "eps_xi": s["eps_xi"],
+             "success": f"{s['success']} / {s['episodes']}", "rate": s["success_rate"],
+             "95% CI": f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]", "collision": s["collision"], "stuck": s["stuck"]}
+            for s in summary]
+
+
+def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path:
+    """Success against the budget: one panel per attack (columns), eps_p sweep (top) and eps_xi
+    sweep (bottom), one line per agent, 95% intervals as bands."""
+    from .plots import _pyplot, save_figure
+
+    plt = _pyplot()
+    attacks = list(dict.fromkeys(s["attack"] for s in summary))
+    agents = list(dict.fromkeys(s["agent"] for s in summary))
+    fig, axes = plt.subplots(2, len(attacks), figsize=(3.1 * len(attacks), 6.0), squeeze=False, sharey=True)
+    for c, attack in enumerate(attacks):
+        for r, (axis_key, other) in enumerate((("eps_p", "eps_xi"), ("eps_xi", "eps_p"))):
+            ax = axes[r][c]
+            for agent in agents:
+                pts = sorted((s[axis_key], s["success_rate"], *s["ci95"]) for s in summary
+                             if s["agent"] == agent and s["attack"] == attack and s[other] == 0.0)
+                if len(pts) < 2:
+                    continue
+                x, y, lo, hi = map(np.array, zip(*pts))
+                (line,) = ax.plot(x, y, marker="o", ms=3, lw=1.2, label=agent)
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
+            if certified and axis_key == "eps_p":
+                for value in certified.values():
+                    ax.axvline(value, color="k", ls=":", lw=0.8)
+            ax.set(ylim=(-0.02, 1.02), xlabel=f"{axis_key} ({other} = 0)")
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(attack, fontsize=9)
+            if c == 0:
+                ax.set_ylabel("success rate")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
+    fig.suptitle("Success under attacks on the observation (95% Wilson bands); worst = every attack at once",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.96))
+    return save_figure(fig, path, tight=False)

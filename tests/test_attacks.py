@@ -1,0 +1,116 @@
+"""Attacks beyond eq. 15, the ablation without hysteresis, and the certified budget."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from multihyrl import layouts
+from multihyrl.experiments import make_controller
+from multihyrl.hybrid.supervisor import HybridLogic, memoryless_mode
+from multihyrl.sim import SimConfig, evaluate
+from multihyrl.sim.attacks import ActionAttack, LookaheadAttack, SwitchAttack, box_offsets, parse_attack
+from multihyrl.types import Attack
+
+
+@pytest.fixture(scope="module")
+def hybrid():
+    return make_controller("hybrid")
+
+
+def _recorded_perturbations(controller, attack: Attack, layout, starts, horizon=4):
+    """The perceived minus the true positions at every sample (B, K, 2)."""
+    ev = evaluate(controller, layout, [attack], starts, cfg=SimConfig(horizon=horizon, record_trajectory=True))
+    return ev.raw.trace.perceived - ev.raw.trace.position[:, :-1]
+
+
+@pytest.mark.parametrize("kind", ["lookahead", "switch"])
+def test_search_attacks_stay_in_their_box(hybrid, kind):
+    layout = layouts.load("paper-4")
+    attack = parse_attack(f"{kind}:0.15,0.1", layout)[0]
+    starts = np.array([[-3.4, -1.2, 0.0]], np.float32)
+    dp = _recorded_perturbations(hybrid, attack, layout, starts)
+    assert np.all(np.abs(dp) <= 0.15 + 1e-6) and np.all(dp[:, 0] == 0)  # sample 0 is noiseless
+    assert np.abs(dp[:, 1:]).max() > 0.05  # and the attack does something afterwards
+
+
+def test_the_box_offsets_of_bias():
+    assert len(box_offsets(0.2, 0.0)) == 8 and len(box_offsets(0.0, 0.3)) == 2 and len(box_offsets(0.2, 0.1)) == 26
+    assert all(max(abs(o[0]), abs(o[1])) <= 0.2 and abs(o[2]) <= 0.1 for o in box_offsets(0.2, 0.1))
+    assert [type(a).__name__ for a in parse_attack("bias:0.2,0", layouts.load("paper-4"))] == ["ConstantBias"] * 8
+
+
+def test_action_attack_maximises_the_action_change():
+    """On one state, the chosen perturbation moves the action at least as far as any candidate."""
+    controller = make_controller("normal")
+    layout = layouts.load("paper-4")
+    attack = ActionAttack(eps_p=0.2, eps_xi=0.0, layout=layout, setpoint=layout.schedule())
+    p, th = layouts.pose_facing_obstacle(layout, (0.0, 0.0), gap=1.2, turn=0.0)  # facing the obstacle: a split
+    position, heading, key = jnp.asarray(p, jnp.float32), jnp.float32(th), jax.random.PRNGKey(0)
+    logic = controller.init(jnp.zeros((1, 2), jnp.uint32), position[None], heading[None], layout, jnp.zeros(2))
+    one = jax.tree_util.tree_map(lambda x: x[0], logic)
+    dp, dth = attack.perturbation(3, key, position, heading, controller, one)
+    cand = attack.candidates(key, 3)
+    actions, _ = attack.victim(cand, position, heading, controller, one, jnp.zeros(2), 0.15)
+    change = np.linalg.norm(np.asarray(actions - actions[0]), axis=-1)
+    chosen = int(np.argmin(np.linalg.norm(np.asarray(cand[:, :2] - dp), axis=-1)))
+    assert change[chosen] == pytest.approx(change.max()) and change.max() > 0
+
+
+def test_switch_forces_a_q_jump_where_the_box_allows(hybrid):
+    """In the overlap near paper-4's obstacle 1, 0.15 from M^ext_1 \\ M^ext_0, with q = 0: the attack
+    picks a perceived position in the other set only (a forced jump of q)."""
+    layout = layouts.load("paper-4")
+    sets, target = hybrid.sets, jnp.zeros(2)
+    grid = jnp.stack(jnp.meshgrid(jnp.linspace(-3.5, -1.0, 60), jnp.linspace(-3.5, -1.0, 60)), -1).reshape(-1, 2)
+    members = np.asarray(sets.members(layout, target, grid))  # (P, 2, N)
+    lam = 0
+    both = members[:, 0, lam] & members[:, 1, lam]
+    only1 = members[:, 1, lam] & ~members[:, 0, lam]
+    from scipy.spatial.distance import cdist
+
+    d = cdist(np.asarray(grid)[both], np.asarray(grid)[only1]).min(axis=1)
+    position = jnp.asarray(np.asarray(grid)[both][np.argmin(np.abs(d - 0.15))])  # in the overlap, 0.15 from M_1 only
+    attack = SwitchAttack(eps_p=0.3, eps_xi=0.0, layout=layout, setpoint=layout.schedule(), random_candidates=32)
+    logic = HybridLogic(q=jnp.int32(0), lam=jnp.int32(lam), key=jax.random.PRNGKey(1), q_switches=jnp.int32(0),
+                        lambda_switches=jnp.int32(0))
+    dp, _ = attack.perturbation(5, jax.random.PRNGKey(2), position, jnp.float32(0.0), hybrid, logic)
+    seen = np.asarray(sets.members(layout, target, (position + dp)[None]))[0]
+    assert seen[1, lam] and not seen[0, lam]  # q must jump to 1 there
+    # the normal agent has no sets: no perturbation
+    normal = make_controller("normal")
+    dp, dth = attack.perturbation(5, jax.random.PRNGKey(2), position, jnp.float32(0.0), normal, ())
+    assert float(jnp.abs(dp).sum()) == 0 and float(dth) == 0
+
+
+def test_the_ablation_q_depends_on_the_perceived_position_alone():
+    ablation = make_controller("hybrid:hysteresis=off")
+    assert not ablation.hysteresis and ablation.centre_line.shape == (3,)
+    layout = layouts.load("paper-8")
+    points = jax.random.uniform(jax.random.PRNGKey(0), (64, 2), minval=-6, maxval=6)
+    q1 = memoryless_mode(ablation.sets, ablation.centre_line, layout, jnp.zeros(2), points, jnp.int32(2))
+    # any prior logic state: the same q from the same perceived positions (and focus)
+    n = points.shape[0]
+    for q_before in (0, 1):
+        logic = HybridLogic(q=jnp.full(n, q_before, jnp.int32), lam=jnp.full(n, 2, jnp.int32),
+                            key=jax.random.split(jax.random.PRNGKey(3), n), q_switches=jnp.zeros(n, jnp.int32),
+                            lambda_switches=jnp.zeros(n, jnp.int32))
+        after = ablation._jump(logic, points, 0.0, layout, jnp.zeros(2))
+        expected = memoryless_mode(ablation.sets, ablation.centre_line, layout, jnp.zeros(2), points, after.lam)
+        np.testing.assert_array_equal(np.asarray(after.q), np.asarray(expected))
+    assert 0 < int(q1.sum()) < n  # both sides of the centre line occur
+
+
+def test_certified_budget_on_paper_8(hybrid):
+    from multihyrl.hybrid.sets import certified_budgets
+
+    c = certified_budgets(hybrid.sets, layouts.load("paper-8"), resolution=0.05)
+    assert 0.15 < c["eps_star_q"] < 0.3  # the overlap band is about 0.6 wide in the world
+    assert c["eps_star_lambda"] < 0.05  # the relaxed Voronoi cells do not overlap on a bisector
+    assert c["eps_star_q"] == pytest.approx(c["gap_q"] / (2 * np.sqrt(2)), abs=1e-3)
+
+
+def test_lookahead_attack_is_a_search_attack():
+    layout = layouts.load("paper-4")
+    attack = parse_attack("lookahead:0.1,0", layout)[0]
+    assert isinstance(attack, LookaheadAttack) and attack.label == "lookahead(0.1,0)"
