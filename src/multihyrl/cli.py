@@ -307,8 +307,30 @@ def cmd_animate(args) -> None:
     print(f"wrote {path} ({len(frames)} frames, {time.perf_counter() - t0:.1f} s)")
 
 
+def cmd_ctf(args) -> None:
+    from .ctf import DEFAULT_NOISE, run_tournament
+
+    result = run_tournament(args.out, games=args.games, seconds=args.seconds, noise=_noise(args, DEFAULT_NOISE),
+                            seed=args.seed, swap_bases=args.swap_bases, red=args.red, blue=args.blue,
+                            noise_phase=args.noise_phase, progress=not args.no_progress)
+    print(Path(result["table"]).read_text())
+    print(f"{result['episodes']} games in {result['seconds']:.1f} s; wrote {result['figure']}, {result['gif']}, "
+          f"{result['table']}, {result['json']}")
+
+
+CTF_DEFAULTS = {"games": 200, "seconds": 250.0, "noise": None, "swap_bases": False, "red": "normal",
+                "blue": "hybrid", "noise_phase": "fixed"}
+CTF_ONLY = tuple(CTF_DEFAULTS)
+
+
 def cmd_experiment(args) -> None:
     from . import experiments
+
+    if args.name == "ctf":
+        return cmd_ctf(args)
+    used = [f"--{k.replace('_', '-')}" for k in CTF_ONLY if getattr(args, k) != CTF_DEFAULTS[k]]
+    if used:
+        raise MultiHyRLError(f"{', '.join(used)} apply to ctf only")
 
     run = experiments.EXPERIMENTS[args.name]
     extra = {}
@@ -547,7 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_animate)
 
     p = sub.add_parser("experiment", help="reproduce a paper figure with tables", parents=[o["seed"], o["progress"]])
-    p.add_argument("name", choices=sorted(EXPERIMENTS))
+    p.add_argument("name", choices=sorted([*EXPERIMENTS, "ctf"]))
     p.add_argument("--agent", action="append",
                    help="agent(s) to run (repeatable; default: fig3 normal, the others normal and hybrid)")
     p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
@@ -558,6 +580,18 @@ def build_parser() -> argparse.ArgumentParser:
                                                                           "shipped random ones)")
     p.add_argument("--quick", action="store_true", help="robustness: one layout, three budgets, 20 starts")
     p.add_argument("--ics", help="robustness: starts (default paper: the paper's 100)")
+    p.add_argument("--games", type=POSITIVE_INT, default=CTF_DEFAULTS["games"],
+                   help="ctf: games per noise setting (default 200)")
+    p.add_argument("--seconds", type=POSITIVE, default=CTF_DEFAULTS["seconds"],
+                   help="ctf: seconds per game (default 250 = 5,000 samples)")
+    p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI",
+                   help="ctf: square-wave noise of eq. 15 (repeatable; default 0.2,0 then the paper's other three)")
+    p.add_argument("--swap-bases", action="store_true", help="ctf: play half of the games with the bases exchanged")
+    p.add_argument("--red", default=CTF_DEFAULTS["red"], metavar="AGENT", help="ctf: the red player (default normal)")
+    p.add_argument("--blue", default=CTF_DEFAULTS["blue"], metavar="AGENT",
+                   help="ctf: the blue player (default hybrid)")
+    p.add_argument("--noise-phase", choices=["fixed", "random"], default=CTF_DEFAULTS["noise_phase"],
+                   help="ctf: square-wave phase, the same in every game or a coin flip per game (default fixed)")
     p.add_argument("--out", default="out", metavar="DIR")
     p.set_defaults(func=cmd_experiment)
 

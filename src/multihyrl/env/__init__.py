@@ -37,11 +37,13 @@ from .observation import (
                    obstacles_in_body_frame,
                    render_image,
                    render_image_batch_last,
+                   render_image_batch_last_in_scan,
 )
 from .reward import barrier, boundary_distance, reward, reward_terms
 
 __all__ = ["EnvParams", "heading_towards", "sample_annulus", "batch_step_autoreset", "reset_where_done",
            "select_where", "EnvState", "Observation", "StepEnd", "get_obs", "initial_state", "reset", "sample_start",
            "step", "step_autoreset", "transition", "valid_start", "integrate", "wrap_angle", "error_vector",
-           "obstacles_in_body_frame", "observe", "render_image", "render_image_batch_last", "image_terms",
+           "obstacles_in_body_frame", "observe", "render_image", "render_image_batch_last",
+           "render_image_batch_last_in_scan", "image_terms",
            "image_from_terms_batch_last", "barrier", "boundary_distance", "reward", "reward_terms"]

@@ -98,3 +98,21 @@ def image_from_terms_batch_last(row_room, col_sq):
 def observe(layout: Layout, setpoint, position, heading, t=0.0, config: EnvConfig = PAPER):
     """(vector, image) for a perceived pose: vector [e_p, e_theta] float32, image uint8 (64, 64)."""
     return error_vector(setpoint, position, heading), render_image(layout, position, heading, t, config)
+
+
+def in_memory(tree, flag):
+    """`tree` written to memory before its consumers run: a `lax.cond` on a traced `flag >= 0` that
+    always takes its first branch, which XLA cannot fuse across (`lax.optimization_barrier` is
+    dropped before fusion on CPU). With a constant flag it is a no-op."""
+    return jax.lax.cond(jnp.asarray(flag) >= 0, lambda x: x, lambda x: jax.tree_util.tree_map(jnp.zeros_like, x),
+                        tree)
+
+
+def render_image_batch_last_in_scan(layout: Layout, position, heading, t, config: EnvConfig = PAPER):
+    """`render_image_batch_last` for use inside `lax.scan` (the simulator, the game of App. C.3):
+    the per-obstacle row / column terms are computed once and stored pixel-major before the
+    per-pixel compare. Fused into it, XLA recomputed their trigonometry and top-k gathers for every
+    pixel and read them across the batch axis (about 12x slower on a 2-core CPU). Same images."""
+    terms = tuple(jnp.swapaxes(a, -1, -2) for a in image_terms(layout, position, heading, t, config))
+    row_room, col_sq = in_memory(terms, t)
+    return image_from_terms_batch_last(jnp.swapaxes(row_room, -1, -2), jnp.swapaxes(col_sq, -1, -2))

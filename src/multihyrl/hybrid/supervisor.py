@@ -69,7 +69,7 @@ def memoryless_mode(sets: Sets, centre_line, layout, setpoint, position, lam, t=
     """The ablation's q: the side of the partition's centre line y_c (Sec. 4.3) of the perceived
     position in the canonical frame of obstacle lambda: 0 above it (S4's side), 1 below. No
     memory and no overlap: the value depends on the perceived position (and lambda) alone."""
-    centre = jnp.take(layout.centres_at(t), lam, axis=0)
+    centre = jnp.take(layout.centres_at(t), lam, axis=-2)
     canon = transform(centre, setpoint, position, sets.partition.obstacle, sets.partition.setpoint)
     return (canon[..., 1] < jnp.polyval(centre_line, canon[..., 0])).astype(jnp.int32)
 

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import EVAL, EnvConfig
-from ..env import boundary_distance, error_vector, integrate, render_image_batch_last
+from ..env import boundary_distance, error_vector, integrate, render_image_batch_last_in_scan
 from ..layouts import Layout, SetpointSchedule
 from ..types import Attack, Perceived
 
@@ -57,8 +57,8 @@ def _victim_actions(controller, logic, layout, setpoint, position, heading, t, e
     """The victim's actions for K perceived poses of one episode, its logic jump included: (K, 2)."""
     k = position.shape[0]
     logic_k = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), logic)
-    obs = Perceived(error_vector(setpoint, position, heading), render_image_batch_last(layout, position, heading, t,
-                                                                                       env))
+    obs = Perceived(error_vector(setpoint, position, heading),
+                    render_image_batch_last_in_scan(layout, position, heading, t, env))
     action, new_logic = controller.act(logic_k, obs, position, heading, t, layout, setpoint)
     return jnp.clip(action, -1.0, 1.0), new_logic
 

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from ..config import EVAL, EnvConfig
-from ..env import error_vector, integrate, render_image_batch_last
+from ..env import error_vector, integrate, render_image_batch_last_in_scan
 from ..layouts import Layout, as_schedule
 from ..types import Array, Attack, Controller, EpisodeOutcome, Perceived
 
@@ -105,7 +105,7 @@ class Episodes(NamedTuple):
 def perceive(layout: Layout, setpoint, position, heading, t, env: EnvConfig) -> Perceived:
     """The observation of Sec. 3.1 at perceived poses, batch-last."""
     return Perceived(error_vector(setpoint, position, heading),
-                     render_image_batch_last(layout, position, heading, t, env))
+                     render_image_batch_last_in_scan(layout, position, heading, t, env))
 
 
 def _first_entry(a, d, centre, radius):
