@@ -46,7 +46,7 @@ class EnvParams:
     """What varies between episodes without recompiling: the layout and the set point p*."""
 
     layout: Layout
-    setpoint: Any
+    setpoint: Any  # (2,) float32: p*
 
     @classmethod
     def of(cls, layout: Layout, setpoint=None) -> "EnvParams":
@@ -57,9 +57,9 @@ class EnvParams:
 class EnvState:
     """True vehicle state z = (p, theta) and the step counter (time = step * dt)."""
 
-    position: Any
-    heading: Any
-    step: Any
+    position: Any  # (..., 2) float32: p
+    heading: Any  # (...,) float32: theta, wrapped to [-pi, pi)
+    step: Any  # (...,) int32: samples since the episode began (time = step * dt)
 
 
 jax.tree_util.register_dataclass(EnvParams, data_fields=["layout", "setpoint"], meta_fields=[])

@@ -124,32 +124,32 @@ PRESETS = {"paper": PPOConfig()}
 class Transition(NamedTuple):
     """One env step of a rollout. The observation is `get_obs(state)`: the perceived state."""
 
-    state: E.EnvState
-    action: Any
-    log_prob: Any
-    value: Any
-    reward: Any
-    done: Any
+    state: E.EnvState  # leaves (n_envs, ...): the perceived state the action was taken from
+    action: Any  # (n_envs, 2) float32: the unclipped sample
+    log_prob: Any  # (n_envs,) float32
+    value: Any  # (n_envs,) float32
+    reward: Any  # (n_envs,) float32: eq. 5 times dt
+    done: Any  # (n_envs,) bool: the episode ended at this step
     # statistics of the episodes that ended at this step (masked by `done`)
-    episode_return: Any
-    episode_length: Any
-    episode_reached: Any
-    episode_touched: Any
+    episode_return: Any  # (n_envs,) float32
+    episode_length: Any  # (n_envs,) int32
+    episode_reached: Any  # (n_envs,) bool
+    episode_touched: Any  # (n_envs,) bool
 
 
 class Runner(NamedTuple):
     """Everything a training run carries between updates (saved whole for `--resume`)."""
 
-    params: Params
-    opt_state: Any
-    env_state: E.EnvState
+    params: Params  # name -> array, SB3 names and layouts (learning.networks)
+    opt_state: Any  # optax Adam state
+    env_state: E.EnvState  # leaves (n_envs, ...): the true states
     obs_state: E.EnvState  # the perceived state obs is rendered from (env_state unless obs noise is on)
     obs: Any  # (image (H, W, n_envs) uint8, vector (n_envs, 2)) of obs_state
-    key: Any
-    episode_return: Any
-    episode_length: Any
-    episode_touched: Any
-    update: Any
+    key: Any  # (2,) uint32
+    episode_return: Any  # (n_envs,) float32: of the running episodes
+    episode_length: Any  # (n_envs,) int32
+    episode_touched: Any  # (n_envs,) bool
+    update: Any  # () int32: updates done
 
 
 @dataclass(frozen=True)
