@@ -279,6 +279,7 @@ def cmd_animate(args) -> None:
     from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
     from .config import PAPER
     from .experiments import make_controller
+    from .plots import attack_text
     from .sim import SimConfig, SquareWave, evaluate
     from .sim.ics import free, single
 
@@ -288,20 +289,24 @@ def cmd_animate(args) -> None:
     start = single(layout.setpoint, numbers(args.start, (2, 3), "--start"))
     if not free(layout, start)[0]:
         raise MultiHyRLError(f"--start {args.start}: outside the world or inside an obstacle of '{layout.name}'")
+    from .sim.attacks import parse_attack
+
     noise = numbers(args.noise, 2, "--noise", minimum=0.0)
+    attacks = parse_attack(args.attack, layout) if args.attack else [SquareWave(*noise)]
+    if len(attacks) != 1:
+        raise MultiHyRLError(f"--attack {args.attack}: an animation shows one attack setting (bias has several)")
     samples = max(1, int(round(args.seconds / PAPER.dt)))
     cfg = SimConfig(horizon=samples, record_trajectory=True, stop_at_setpoint=not layout.setpoint_cycle)
     t0 = time.perf_counter()
     agents = args.agent or ["normal", "hybrid"]
-    runs = [evaluate(make_controller(a), layout, [SquareWave(*noise)], start, seed=args.seed, agent=a, cfg=cfg)
-            for a in agents]
+    runs = [evaluate(make_controller(a), layout, attacks, start, seed=args.seed, agent=a, cfg=cfg) for a in agents]
     tracks = tracks_from(runs)
     frames = frame_samples(max(tr.end_sample for tr in tracks), args.fps)
     hybrid = next((i for i, tr in enumerate(tracks) if tr.q is not None), None)
     extent = float(max(8.0, np.max(np.abs(np.concatenate([tr.position for tr in tracks]))) + 1.0))
     masks = None if hybrid is None else focused_set_masks(make_controller(agents[hybrid]).sets, layout,
                                                           layout.schedule(), frames, tracks[hybrid].lam, extent, 160)
-    title = f"{layout.name}: eps_p = {noise[0]:g}, eps_xi = {noise[1]:g}"
+    title = f"{layout.name}: {attack_text(attacks[0])}"
     drawer = FrameDrawer(layout, layout.schedule(), tracks, extent=min(extent, 10.0), title=title)
     path = write_animation(drawer, frames, args.out, args.fps, masks, progress=not args.no_progress)
     print(f"wrote {path} ({len(frames)} frames, {time.perf_counter() - t0:.1f} s)")
@@ -562,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", action="append", help="agent(s) to draw (repeatable; default: normal and hybrid)")
     p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
     p.add_argument("--noise", default="0,0", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0,0)")
+    p.add_argument("--attack", metavar="KIND[:EPS_P,EPS_XI]", help="an attack instead of --noise (see evaluate)")
     p.add_argument("--seconds", type=POSITIVE, default=10.0, help="run length (default 10)")
     p.add_argument("--fps", type=POSITIVE, default=20.0, help="frames per second of run time (default 20: one per "
                                                               "sample)")
