@@ -77,6 +77,16 @@ def _setpoint(args, layout) -> tuple[float, float]:
     return tuple(float(v) for v in check_setpoint(layout, numbers(args.setpoint, 2, "--setpoint")))
 
 
+def _start(args, layout):
+    """--start X,Y[,THETA] (default heading: towards p*) as (1, 3), inside the world and outside every obstacle."""
+    from .sim.ics import free, single
+
+    start = single(layout.setpoint, numbers(args.start, (2, 3), "--start"))
+    if not free(layout, start)[0]:
+        raise MultiHyRLError(f"--start {args.start}: outside the world or inside an obstacle of '{layout.name}'")
+    return start
+
+
 def _noise(args, default=None) -> list[tuple[float, ...]]:
     """--noise EPS_P,EPS_XI settings (repeatable): finite magnitudes >= 0."""
     from .sim import PAPER_NOISE
@@ -257,12 +267,8 @@ def cmd_arc(args) -> None:
     from .hybrid.supervisor import HybridController
     from .plots import plot_hybrid_arc
     from .sim import SimConfig, SquareWave, evaluate
-    from .sim.ics import free, single
-
     layout = _load_layout(args.layout)
-    start = single(layout.setpoint, numbers(args.start, (2, 3), "--start"))
-    if not free(layout, start)[0]:
-        raise MultiHyRLError(f"--start {args.start}: outside the world or inside an obstacle of '{layout.name}'")
+    start = _start(args, layout)
     controller = make_controller(args.agent)
     if not isinstance(controller, HybridController):
         raise MultiHyRLError(f"--agent {args.agent}: an arc plot needs a hybrid agent (hybrid, authors-hybrid)")
@@ -281,14 +287,11 @@ def cmd_animate(args) -> None:
     from .experiments import make_controller
     from .plots import attack_text
     from .sim import SimConfig, SquareWave, evaluate
-    from .sim.ics import free, single
 
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise MultiHyRLError(f"--out {args.out}: an animation is a .gif or an .mp4 file")
     layout = _load_layout(args.layout)
-    start = single(layout.setpoint, numbers(args.start, (2, 3), "--start"))
-    if not free(layout, start)[0]:
-        raise MultiHyRLError(f"--start {args.start}: outside the world or inside an obstacle of '{layout.name}'")
+    start = _start(args, layout)
     from .sim.attacks import parse_attack
 
     noise = numbers(args.noise, 2, "--noise", minimum=0.0)

@@ -179,9 +179,10 @@ MODE_COLOURS = ("tab:blue", "tab:green")
 def attack_text(attack) -> str:
     """`eps_p = 0.2, eps_xi = 0` for the square wave of eq. 15, `kind: eps_p = ...` for other
     attacks with those magnitudes, else the attack's label."""
-    from .sim.noise import SquareWave
+    from .sim.attacks import SearchAttack
+    from .sim.noise import SquareWave, UniformNoise
 
-    if hasattr(attack, "eps_p") and hasattr(attack, "eps_xi"):
+    if isinstance(attack, SquareWave | UniformNoise | SearchAttack):
         text = f"eps_p = {float(attack.eps_p):g}, eps_xi = {float(attack.eps_xi):g}"
         return text if isinstance(attack, SquareWave) else f"{type(attack).__name__}: {text}"
     return attack.label
