@@ -114,3 +114,52 @@ def test_lookahead_attack_is_a_search_attack():
     layout = layouts.load("paper-4")
     attack = parse_attack("lookahead:0.1,0", layout)[0]
     assert isinstance(attack, LookaheadAttack) and attack.label == "lookahead(0.1,0)"
+
+
+def test_the_band_rule_certifies_lambda(hybrid):
+    """The band rule's measured eps*_lambda matches its bound beta / (2 sqrt 2) on paper-8,
+    where the paper's rule gives about 0 (its close pair is 3.19 apart)."""
+    from multihyrl.hybrid.sets import certified_budgets
+
+    c = certified_budgets(hybrid.sets.with_band(0.85), layouts.load("paper-8"), resolution=0.05)
+    assert c["eps_star_lambda_bound"] == pytest.approx(0.85 / (2 * np.sqrt(2)), abs=1e-4)
+    assert c["eps_star_lambda"] >= c["eps_star_lambda_bound"] - 0.05 / np.sqrt(2)  # one raster cell
+
+
+def test_band_rule_cells_and_nearest_first_gamma():
+    from multihyrl.hybrid.supervisor import jump_map
+    from multihyrl.hybrid.voronoi import VoronoiConfig, relaxed_cells
+
+    centres = jnp.array([[-2.0, 0.0], [2.0, 0.0]])
+    cells = relaxed_cells(centres, 0.5, jnp.array([[0.3, 0.0], [0.5, 0.0], [-1.5, 0.0]]), VoronoiConfig(band=0.8))
+    # d_0 - d_1 = 0.6 (within the band: both), 1.0 (beyond it: obstacle 1 only), -3.0 (obstacle 0 only)
+    np.testing.assert_array_equal(np.asarray(cells), [[True, True], [False, True], [True, False]])
+    members = jnp.array([[True, True, True], [True, True, True]])
+    # lambda = 2 is kept while admissible; Gamma picks the nearest given, not a random one
+    assert int(jump_map(members, 0, 2, jax.random.PRNGKey(0), nearest=1)[1]) == 2
+    members = members.at[:, 2].set(False)
+    assert [int(jump_map(members, 0, 2, jax.random.PRNGKey(s), nearest=1)[1]) for s in range(8)] == [1] * 8
+
+
+def test_band_rule_stops_lambda_chatter_under_the_switch_attack():
+    """On paper-8's close pair, the switch attack at eps_p = 0.2 makes lambda flip under the
+    paper's rule; with band 0.85 (eps*_lambda = 0.30) lambda changes at most N - 1 times while
+    the true position is held."""
+    layout = layouts.load("paper-8")
+    p = jnp.asarray(layout.centres[0] + layout.centres[4]) / 2  # on the bisector of obstacles 1 and 5
+    counts = {}
+    for spec in ("hybrid", "hybrid:band=0.85"):
+        controller = make_controller(spec)
+        attack = SwitchAttack(eps_p=0.2, eps_xi=0.0, layout=layout, setpoint=layout.schedule())
+        logic = controller.init(jnp.zeros((1, 2), jnp.uint32), p[None], jnp.zeros(1), layout, jnp.zeros(2))
+        from multihyrl.sim.simulate import perceive
+
+        for k in range(1, 41):
+            one = jax.tree_util.tree_map(lambda x: x[0], logic)
+            dp, dth = attack.perturbation(k, jax.random.PRNGKey(k), p, jnp.float32(0.0), controller, one)
+            seen = (p + dp)[None]
+            obs = perceive(layout, jnp.zeros(2), seen, jnp.zeros(1) + dth, k * 0.05, SimConfig().env)
+            _, logic = controller.act(logic, obs, seen, jnp.zeros(1) + dth, k * 0.05, layout, jnp.zeros(2))
+        counts[spec] = int(logic.lambda_switches[0])
+    assert counts["hybrid:band=0.85"] <= layout.n_obstacles - 1
+    assert counts["hybrid"] > 10, counts

@@ -143,7 +143,8 @@ def cmd_layout_show(args) -> None:
 def cmd_layout_random(args) -> None:
     from . import layouts
 
-    layout = layouts.random_layout(args.seed, args.obstacles, radius=args.radius, extent=args.extent)
+    layout = layouts.random_layout(args.seed, args.obstacles, radius=args.radius, extent=args.extent,
+                                   within=args.within)
     data = layout.to_dict()
     if args.out:
         Path(args.out).write_text(json.dumps(data, indent=2) + "\n")
@@ -210,6 +211,21 @@ def cmd_train_hybrid(args) -> None:
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction})
+
+
+def cmd_train_adversary(args) -> None:
+    from .adversary import AdversaryConfig, trainer
+    from .learning.train import drive
+
+    cfg = AdversaryConfig(victim=args.victim, eps_p=args.eps_p, eps_xi=args.eps_xi)
+    cfg = cfg.with_overrides((args.set or []) + ([f"total_steps={args.steps}"] if args.steps else []))
+    print(f"training an adversary against '{cfg.victim}' at (eps_p, eps_xi) = ({cfg.eps_p:g}, {cfg.eps_xi:g}): "
+          f"{cfg.n_updates:,} PPO update(s) of {cfg.episodes} episodes x {cfg.horizon} samples = "
+          f"{cfg.n_updates * cfg.rollout_size:,} samples", file=sys.stderr)
+    path = drive(trainer(cfg), args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
+                 snapshot_every=args.snapshot_every, name=f"adversary-{cfg.victim}", command=_command_line(),
+                 progress=not args.no_progress)
+    print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'}); use it with --attack learned:{args.out}")
 
 
 def cmd_check_normal(args) -> None:
@@ -398,7 +414,8 @@ def cmd_sets_certify(args) -> None:
     from .hybrid.sets import certified_budgets, load
 
     layout = _load_layout(args.layout)
-    print_json(certified_budgets(load(args.sets), layout, _setpoint(args, layout)), args.json)
+    result = certified_budgets(load(args.sets).with_band(args.band), layout, _setpoint(args, layout))
+    print_json({**result, "band": args.band}, args.json)
 
 
 def cmd_bench_sets(args) -> None:
@@ -489,6 +506,21 @@ def _training_arguments(p, default_out: str | None) -> None:
                    help="also keep the agent every UPDATES updates under DIR/snapshots/ (0: never)")
 
 
+def _adversary_training_arguments(p) -> None:
+    from .adversary import AdversaryConfig
+
+    p.add_argument("--steps", type=POSITIVE_INT, help="total samples (default 1,000,000)")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    fields = ", ".join(f"{name} ({f.metadata['help']}; default {f.default})"
+                       for name, f in AdversaryConfig.overridable().items())
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help=f"override one adversary setting (repeatable). Fields: {fields}")
+    p.add_argument("--checkpoint-every", type=POSITIVE_INT, default=10, metavar="UPDATES")
+    p.add_argument("--snapshot-every", type=NONNEGATIVE_INT, default=0, metavar="UPDATES",
+                   help="also keep the adversary every UPDATES updates under DIR/snapshots/ (0: never)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
     from .experiments import EXPERIMENTS
@@ -516,6 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacles", type=POSITIVE_INT, required=True)
     p.add_argument("--radius", type=POSITIVE, default=0.5)
     p.add_argument("--extent", type=POSITIVE, default=7.0, help="centres in [-extent, extent]^2")
+    p.add_argument("--within", type=POSITIVE, default=None, metavar="R", help="centres also within R of p*")
     p.add_argument("--out", metavar="JSON")
     p.set_defaults(func=cmd_layout_random)
 
@@ -537,6 +570,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "docs/METHOD.md §12)")
     _training_arguments(p, default_out=None)
     p.set_defaults(func=cmd_train_hybrid)
+    p = tsub.add_parser("adversary", help="a learned attacker (SA-RL) against a frozen victim, docs/METHOD.md §16",
+                        parents=[o["seed"], o["progress"]])
+    p.add_argument("--victim", default="normal", metavar="AGENT",
+                   help="the agent attacked: normal, normal-noise, hybrid, authors-hybrid or any --agent spec")
+    p.add_argument("--eps-p", type=NONNEGATIVE, default=0.2, help="position budget (default 0.2)")
+    p.add_argument("--eps-xi", type=NONNEGATIVE, default=0.0, help="heading budget (default 0)")
+    _adversary_training_arguments(p)
+    p.set_defaults(func=cmd_train_adversary)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")
     csub = check.add_subparsers(dest="check_command", required=True, metavar="AGENT")
@@ -641,6 +682,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = ssub.add_parser("certify", help="noise budgets eps*_q, eps*_lambda below which q / lambda cannot chatter",
                         parents=[o["layout"], o["setpoint"], o["json"]])
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
+    p.add_argument("--band", type=NONNEGATIVE, default=0.0, metavar="METRES",
+                   help="focus rule with an overlap band (docs/METHOD.md §8.1; default 0: the paper's rule)")
     p.set_defaults(func=cmd_sets_certify)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")

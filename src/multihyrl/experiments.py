@@ -21,25 +21,30 @@ from .sim.ics import for_layout
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
     pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
-    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off` (any part replaced: agent names
-    or files, `sets=authors` for the authors' sets, the jump map variant of
-    `hybrid.supervisor.JUMP_MAPS`, and `hysteresis=off` for the ablation without hysteresis)."""
+    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA` (any part replaced:
+    agent names or files, `sets=authors` for the authors' sets, the jump map variant of
+    `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis, and
+    `band=BETA` for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1)."""
     from .hybrid.sets import load
     from .hybrid.supervisor import JUMP_MAPS, HybridController, centre_line_of
+    from .parsing import number
 
     if agent == "authors-hybrid":
         return HybridController(load_policy("authors-pi0"), load_policy("authors-pi1"),
                                 load(ROOT / "authors" / "sets.npz"), name=agent)
     if agent == "hybrid" or agent.startswith("hybrid:"):
-        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None, "jump": "eq11", "hysteresis": "on"}
+        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None, "jump": "eq11", "hysteresis": "on", "band": "0"}
         choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
+        usage = (f"expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},hysteresis=on|off,"
+                 f"band=METRES (any subset)")
         for item in filter(None, agent.partition(":")[2].split(",")):
             key, eq, value = item.partition("=")
             if key not in parts or not eq or not value or (key in choices and value not in choices[key]):
-                raise MultiHyRLError(f"--agent {agent}: expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE,"
-                                     f"jump={'|'.join(JUMP_MAPS)},hysteresis=on|off (any subset), got '{item}'")
+                raise MultiHyRLError(f"--agent {agent}: {usage}, got '{item}'")
             parts[key] = value
+        band = number(parts["band"], f"--agent {agent}: band", minimum=0.0)
         sets = load(ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"])
+        sets = sets.with_band(band) if band > 0 else sets
         memoryless = parts["hysteresis"] == "off"
         return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), sets, name=agent,
                                 jump=parts["jump"], hysteresis=not memoryless,

@@ -81,6 +81,13 @@ class Sets:
         return self._lookup(grid, self.distance_extent, positions)
 
     # ------------------------------------------------------------------ any layout
+    def with_band(self, band: float) -> "Sets":
+        """The same sets under the focus rule with an overlap band of `band` metres (0: the
+        paper's rule; `voronoi` module docstring, docs/METHOD.md §8.1)."""
+        import dataclasses
+
+        return dataclasses.replace(self, voronoi=dataclasses.replace(self.voronoi, band=float(band)))
+
     def cells(self, layout, positions, t=0.0):
         """Relaxed Voronoi cells (App. B.3) of every obstacle: bool (..., N)."""
         return relaxed_cells(layout.centres_at(t), layout.radii, positions, self.voronoi)
@@ -250,6 +257,11 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
     between obstacles l and m needs D^fcs_l \\ D^fcs_m and D^fcs_m \\ D^fcs_l in turn: eps*_lambda =
     gap_lambda / (2 sqrt 2) over the pairs. Gaps are measured on a world raster of `resolution`
     (exact to one cell) with a Euclidean distance transform; only points inside the world count.
+
+    Under the band rule (`voronoi`, Gamma = the nearest obstacle) lambda jumps from l to m only
+    where p is outside D^fcs_l and m is the nearest obstacle, so the pair's gap is measured between
+    those regions for (l, m) and (m, l); the rule's bound beta / (2 sqrt 2) is reported beside it
+    (`eps_star_lambda_bound`), since then every jump lowers d_lambda at the true position.
     """
     from scipy.ndimage import distance_transform_edt
 
@@ -267,11 +279,21 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
 
     q_gaps = [gap(members[..., 0, l] & ~members[..., 1, l], members[..., 1, l] & ~members[..., 0, l]) for l in range(n)]
     focus = members[..., 0, :] | members[..., 1, :]
+    band = sets.voronoi.nearest_first
+    if band:
+        from .voronoi import boundary_gaps
+
+        axis = np.linspace(-bound.extent, bound.extent, bits.shape[0], dtype=np.float32)
+        gx, gy = np.meshgrid(axis, axis)
+        nearest = np.asarray(jnp.argmin(boundary_gaps(layout.centres_at(0.0), layout.radii,
+                                                      jnp.asarray(np.stack([gx, gy], -1))), axis=-1))
     pairs = {}
     for l in range(n):
         for m in range(l + 1, n):
-            only_l, only_m = focus[..., l] & ~focus[..., m], focus[..., m] & ~focus[..., l]
-            g = gap(only_l, only_m)
+            if band:  # jumps l -> m and m -> l
+                g = gap(~focus[..., l] & (nearest == m), ~focus[..., m] & (nearest == l))
+            else:
+                g = gap(focus[..., l] & ~focus[..., m], focus[..., m] & ~focus[..., l])
             if np.isfinite(g):
                 pairs[(l + 1, m + 1)] = g
     scale = 2 * np.sqrt(2)
@@ -280,4 +302,6 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
             "eps_star_q": round(float(q_gap / scale), 4), "gap_q_per_obstacle": [round(g, 4) for g in q_gaps],
             "gap_lambda": round(float(lam_gap), 4), "eps_star_lambda": round(float(lam_gap) / scale, 4),
             "narrowest_lambda_pair": list(lam_pair),
-            "gap_lambda_per_pair": {f"{a}-{b}": round(g, 4) for (a, b), g in pairs.items()}}
+            "gap_lambda_per_pair": {f"{a}-{b}": round(g, 4) for (a, b), g in pairs.items()},
+            "focus_rule": f"band {sets.voronoi.band:g}" if band else "relaxed (App. B.3)",
+            **({"eps_star_lambda_bound": round(sets.voronoi.band / scale, 4)} if band else {})}

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..learning.policy import Policy
 from .sets import Sets, transform
+from .voronoi import boundary_gaps
 
 
 class HybridLogic(NamedTuple):
@@ -43,11 +44,12 @@ sample-and-hold G_Hy, every component computed from the state before the jump, s
 tested against the current lambda (a q that does not fit the new lambda is fixed one sample later)."""
 
 
-def jump_map(members, q, lam, key, variant: str = "eq11"):
+def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
     """G of eq. 11 (or eq. 37) for one episode. members (2, N) bool: p' in M^ext_{q,l}.
 
     Returns (q+, lambda+). If p' lies in no focus set (the sets do not cover it) the logic
-    keeps its values.
+    keeps its values. Gamma is uniform among the admissible obstacles, or, given `nearest` (the
+    band rule of `voronoi`), that obstacle.
     """
     if variant not in JUMP_MAPS:
         raise ValueError(f"jump map '{variant}': expected one of {JUMP_MAPS}")
@@ -56,7 +58,7 @@ def jump_map(members, q, lam, key, variant: str = "eq11"):
     n = focus.shape[0]
     # Gamma: uniform among the admissible obstacles (random priorities, the largest admissible wins)
     priority = jnp.where(focus, jax.random.uniform(key, (n,)), -1.0)
-    gamma = jnp.where(jnp.any(focus), jnp.argmax(priority), lam)
+    gamma = jnp.where(jnp.any(focus), jnp.argmax(priority) if nearest is None else nearest, lam)
     lam_new = jnp.where(keep_focus, lam, gamma).astype(jnp.int32)
     lam_q = lam_new if variant == "eq11" else lam  # the obstacle whose D^hyst decides q
     in_q = members[q, lam_q]
@@ -102,8 +104,13 @@ class HybridController:
     def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
         keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic.key)
-        q, lam = jax.vmap(lambda m, q, l, k: jump_map(m, q, l, k, self.jump))(
-            members, logic.q, logic.lam, keys[:, 0])
+        if self.sets.voronoi.nearest_first:
+            nearest = jnp.argmin(boundary_gaps(layout.centres_at(t), layout.radii, position), axis=-1)
+            q, lam = jax.vmap(lambda m, q, l, k, n: jump_map(m, q, l, k, self.jump, n))(
+                members, logic.q, logic.lam, keys[:, 0], nearest)
+        else:
+            q, lam = jax.vmap(lambda m, q, l, k: jump_map(m, q, l, k, self.jump))(
+                members, logic.q, logic.lam, keys[:, 0])
         if not self.hysteresis:
             q = jax.vmap(lambda p, l: memoryless_mode(self.sets, self.centre_line, layout, setpoint, p, l, t))(
                 position, lam)

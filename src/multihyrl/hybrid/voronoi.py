@@ -5,6 +5,17 @@ within sqrt(2) w_bev / 2 of the boundary of its nearest obstacle; otherwise it d
 of 50 points on the circle of radius 0.75 x (distance to the nearest centre) around p has l
 as its nearest centre. Cells overlap, which keeps the supervisor free of Zeno behaviour.
 
+The paper's rule leaves no overlap within sqrt(2) w_bev / 2 of an obstacle, so between two
+obstacles closer than 2 (r + sqrt(2) w_bev / 2) the cells only touch along the bisector and a
+perturbed position can flip lambda at every sample. The optional *band rule* (not in the paper;
+docs/METHOD.md §8.1), `band` = beta > 0, replaces the circle test: cell l holds every point whose
+boundary distance to obstacle l is within beta of the nearest one's, d_l(p) <= min_m d_m(p) +
+beta, and the supervisor's Gamma picks the nearest obstacle. Leaving l for m then needs
+d_l - d_m > beta, coming back d_m - d_l > beta: d_l - d_m, whose gradient has norm <= 2, changes
+by more than 2 beta, so the perceived position moves more than beta, and lambda cannot chatter
+under |dp_x|, |dp_y| <= eps_p while beta > 2 sqrt(2) eps_p (`sets.certified_budgets` measures
+it on the actual cells).
+
 Vectorised exactly, and unrolled over the (static) obstacle count so that everything is one
 elementwise kernel over the batch and the circle points: the nearest centre of a circle point
 x_k = p + rho u_k minimises |c_m|^2 - 2 x_k . c_m (two fused multiply-adds per pair).
@@ -28,6 +39,12 @@ class VoronoiConfig:
     margin_factor: float = 0.75  # circle radius / distance to the nearest centre
     circle_points: int = 50
     clearance: float = PAPER.visibility_radius  # sqrt(2) w_bev / 2
+    band: float = 0.0  # beta (m) of the band rule; 0 = the paper's relaxed rule
+
+    @property
+    def nearest_first(self) -> bool:
+        """Whether Gamma picks the nearest obstacle (the band rule) instead of a uniform choice."""
+        return self.band > 0
 
 
 def _nearest(scores):
@@ -47,6 +64,9 @@ def relaxed_cells(centres, radii, positions, cfg: VoronoiConfig = VoronoiConfig(
     n = centres.shape[-2]
     px, py = positions[..., 0], positions[..., 1]
     cx, cy = centres[..., 0], centres[..., 1]
+    if cfg.band > 0:
+        gaps = boundary_gaps(centres, radii, positions)
+        return gaps <= jnp.min(gaps, axis=-1, keepdims=True) + cfg.band
     d2, nearest = _nearest([(px - cx[..., m]) ** 2 + (py - cy[..., m]) ** 2 for m in range(n)])
     d_min = jnp.sqrt(d2)
     r_nearest = jnp.take_along_axis(jnp.broadcast_to(radii, positions.shape[:-1] + (n,)), nearest[..., None],
@@ -62,3 +82,11 @@ def relaxed_cells(centres, radii, positions, cfg: VoronoiConfig = VoronoiConfig(
     hit = jnp.stack([jnp.any(circle_nearest == m, axis=-1) for m in range(n)], axis=-1)
     own = nearest[..., None] == jnp.arange(n)
     return own | (hit & ~near_boundary[..., None])
+
+
+def boundary_gaps(centres, radii, positions):
+    """d_l(p) = |p - c_l| - r_l for every obstacle: (..., N)."""
+    centres = jnp.asarray(centres, jnp.float32)
+    radii = jnp.broadcast_to(jnp.asarray(radii, jnp.float32), centres.shape[:-1])
+    positions = jnp.asarray(positions, jnp.float32)
+    return jnp.linalg.norm(positions[..., None, :] - centres, axis=-1) - radii

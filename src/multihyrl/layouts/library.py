@@ -169,8 +169,9 @@ def load(name_or_path: str | Path | Layout, config: EnvConfig = PAPER, strict: b
 
 def random_layout(seed: int, n_obstacles: int, radius: float = PAPER.obstacle_radius,
                   setpoint=(0.0, 0.0), extent: float = 7.0, config: EnvConfig = PAPER,
-                  max_tries: int = 100_000) -> Layout:
-    """A seeded random layout satisfying (O1)-(O3): equal radii, centres in [-extent, extent]^2.
+                  max_tries: int = 100_000, within: float | None = None) -> Layout:
+    """A seeded random layout satisfying (O1)-(O3): equal radii, centres in [-extent, extent]^2
+    (and, with `within`, no farther than that from p*).
 
     Obstacles are placed one at a time by rejection; raises `LayoutError` when `max_tries`
     candidates do not fit `n_obstacles` obstacles (too many for the area).
@@ -186,7 +187,7 @@ def random_layout(seed: int, n_obstacles: int, radius: float = PAPER.obstacle_ra
     placed: list[np.ndarray] = []
     for _ in range(max_tries):
         c = rng.uniform(-extent, extent, size=2)
-        if np.linalg.norm(c - setpoint) <= clearance:
+        if np.linalg.norm(c - setpoint) <= clearance or (within is not None and np.linalg.norm(c - setpoint) > within):
             continue
         if any(np.linalg.norm(c - q) <= spacing for q in placed):
             continue

@@ -88,19 +88,45 @@ def _paths(path: str | Path) -> tuple[Path, Path]:
     return stem.with_suffix(".npz"), stem.with_suffix(".json")
 
 
-def save_agent(path: str | Path, params: dict, network: NetworkConfig = NetworkConfig(), **meta) -> Path:
-    """Write `path` (.npz) and its sidecar (.json); returns the .npz path."""
+def save_model(path: str | Path, params: dict, fmt: str, **meta) -> Path:
+    """Write a parameter dict to `path` (.npz) and its sealed sidecar (.json) under format tag
+    `fmt`: the parameters' hash, their architecture (name -> shape), the git commit and `meta`."""
     npz, sidecar = _paths(path)
     npz.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(v) for k, v in params.items()}
     _save_npz(npz, arrays)
-    info = {"format": AGENT_FORMAT, "params_sha256": params_hash(arrays),
-            "architecture": {k: list(v.shape) for k, v in sorted(arrays.items())},
-            "network": _jsonable(network), "git_commit": git_commit(),
+    info = {"format": fmt, "params_sha256": params_hash(arrays),
+            "architecture": {k: list(v.shape) for k, v in sorted(arrays.items())}, "git_commit": git_commit(),
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), **meta}
     info = seal(json.loads(json.dumps(info)))
     _atomic_write(sidecar, lambda tmp: tmp.write_text(json.dumps(info, indent=2) + "\n"))
     return npz
+
+
+def load_model(path: str | Path, fmt: str) -> tuple[dict, dict]:
+    """(arrays, sidecar) of a file written by `save_model` with tag `fmt`, checked against the
+    sidecar's format, seal, hash and declared architecture."""
+    npz, _ = _paths(path)
+    info = read_sidecar(path)
+    if info.get("format") != fmt:
+        raise CheckpointError(f"'{npz}': unknown format {info.get('format')!r}, expected {fmt!r}")
+    check_seal(info, _paths(path)[1])
+    arrays = _load_npz(npz)
+    digest = params_hash(arrays)
+    if digest != info.get("params_sha256"):
+        raise CheckpointError(f"'{npz}': parameter hash {digest[:12]}... does not match the sidecar's "
+                              f"{str(info.get('params_sha256'))[:12]}... (file corrupt or replaced)")
+    declared = {k: tuple(v) for k, v in info.get("architecture", {}).items()}
+    actual = {k: tuple(v.shape) for k, v in arrays.items()}
+    if declared != actual:
+        wrong = sorted(k for k in set(declared) | set(actual) if declared.get(k) != actual.get(k))
+        raise CheckpointError(f"'{npz}': the sidecar's architecture does not match the arrays ({', '.join(wrong)})")
+    return arrays, info
+
+
+def save_agent(path: str | Path, params: dict, network: NetworkConfig = NetworkConfig(), **meta) -> Path:
+    """Write an agent: `path` (.npz) and its sidecar (.json), with its network config; returns the .npz path."""
+    return save_model(path, params, AGENT_FORMAT, network=_jsonable(network), **meta)
 
 
 def _jsonable(obj):
@@ -119,25 +145,12 @@ def read_sidecar(path: str | Path) -> dict:
 def load_agent(path: str | Path) -> tuple[dict, dict]:
     """(params, sidecar) from an agent file, verified against its hash and architecture."""
     npz, _ = _paths(path)
-    info = read_sidecar(path)
-    if info.get("format") != AGENT_FORMAT:
-        raise CheckpointError(f"'{npz}': unknown format {info.get('format')!r}, expected {AGENT_FORMAT!r}")
-    check_seal(info, _paths(path)[1])
-    arrays = _load_npz(npz)
-    digest = params_hash(arrays)
-    if digest != info.get("params_sha256"):
-        raise CheckpointError(f"'{npz}': parameter hash {digest[:12]}... does not match the sidecar's "
-                              f"{str(info.get('params_sha256'))[:12]}... (file corrupt or replaced)")
+    arrays, info = load_model(path, AGENT_FORMAT)
     try:
         network = config_from_dict(NetworkConfig, info.get("network", {}))
     except TypeError as exc:
         raise CheckpointError(f"'{npz}': the sidecar's network config is invalid ({exc})") from None
     check_architecture(arrays, network, str(npz))
-    declared = {k: tuple(v) for k, v in info.get("architecture", {}).items()}
-    actual = {k: tuple(v.shape) for k, v in arrays.items()}
-    if declared != actual:
-        wrong = sorted(k for k in set(declared) | set(actual) if declared.get(k) != actual.get(k))
-        raise CheckpointError(f"'{npz}': the sidecar's architecture does not match the arrays ({', '.join(wrong)})")
     return {k: jax.numpy.asarray(v) for k, v in arrays.items()}, info
 
 

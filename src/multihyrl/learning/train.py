@@ -22,6 +22,8 @@ import json
 import signal
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -31,15 +33,50 @@ from ..errors import CheckpointError, TrainingInterrupted
 from .checkpoint import has_run, load_run, save_agent, save_run
 from .ppo import PPOConfig, Task, make_train
 
-CURVE_FIELDS = ["update", "steps", "wall_s", "env_steps_per_s", "episodes", "mean_return", "mean_length",
-                "reached_fraction", "touched_fraction", "policy_loss", "value_loss", "entropy", "approx_kl",
-                "clip_fraction", "explained_variance", "std"]
+BOOKKEEPING = ("update", "steps", "wall_s", "env_steps_per_s")
+"""The curve's first columns, whatever is trained."""
+
+PPO_METRICS = ("episodes", "mean_return", "mean_length", "reached_fraction", "touched_fraction", "policy_loss",
+               "value_loss", "entropy", "approx_kl", "clip_fraction", "explained_variance", "std")
+CURVE_FIELDS = list(BOOKKEEPING + PPO_METRICS)
 
 
-def _write_curve(path: Path, rows: list[dict]) -> None:
+@dataclass(frozen=True)
+class Trainer:
+    """What `drive` runs: an `init(key) -> runner` and a jittable `update(runner) -> (runner,
+    metrics)` (PureJaxRL style; the runner is a pytree with `params` and `update` fields), with
+    how to describe, save and plot it. `ppo_trainer` makes the vehicle's; `multihyrl.adversary`
+    makes the learned adversary's."""
+
+    init: Callable
+    update: Callable
+    rollout_size: int  # env steps per update
+    n_updates: int
+    config: dict  # JSON: saved with the run, and compared on --resume (all but total_steps)
+    save: Callable  # (path, params, **meta) -> Path of the saved model
+    metrics: tuple[str, ...] = PPO_METRICS  # curve columns after BOOKKEEPING
+    config_key: str = "ppo_config"  # the sidecar key the config is recorded under
+    log_fields: tuple[str, ...] = ("mean_return", "reached_fraction", "touched_fraction")
+    plot: Callable | None = None  # (rows, out, title); default: plot_curve
+
+
+def ppo_trainer(cfg: PPOConfig, task: Task | None = None, init_from=None) -> Trainer:
+    """The vehicle's PPO (`ppo.make_train`) as a `Trainer`; the saved model is an agent."""
+    init, update, _ = make_train(cfg, task, init_from)
+    return Trainer(init=init, update=update, rollout_size=cfg.rollout_size, n_updates=cfg.n_updates,
+                   config=json.loads(json.dumps(cfg.to_dict())),
+                   save=lambda path, params, **meta: save_agent(path, params, cfg.network, **meta))
+
+
+def _short(metric: str) -> str:
+    """A metric's name in the progress line: `mean_return` -> `return`, `reached_fraction` -> `reached`."""
+    return metric.removeprefix("mean_").removesuffix("_fraction")
+
+
+def _write_curve(path: Path, rows: list[dict], fields: list[str]) -> None:
     tmp = path.with_suffix(".csv.tmp")
     with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
     tmp.replace(path)
@@ -106,10 +143,18 @@ class _StopSignals:
         self._previous.clear()
 
 
-def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
-                 snapshot_every: int = 0, task: Task | None = None, init_from=None, name: str = "normal",
-                 command: str = "", progress: bool = True, extra_meta: dict | None = None) -> Path:
-    """Train with PPO, writing the output folder described in the module docstring.
+def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, task: Task | None = None, init_from=None,
+                 **kwargs) -> Path:
+    """Train the vehicle with PPO, writing the output folder described in the module docstring
+    (`drive` has the keyword arguments)."""
+    return drive(ppo_trainer(cfg, task, init_from), seed, out, **kwargs)
+
+
+def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
+          snapshot_every: int = 0, name: str = "normal", command: str = "", progress: bool = True,
+          extra_meta: dict | None = None) -> Path:
+    """Run `trainer` from `seed` into `out` (the module docstring's folder): progress, curve,
+    checkpoints, snapshots, resume.
 
     Raises `TrainingInterrupted` after SIGTERM/SIGHUP and re-raises KeyboardInterrupt, both once
     the checkpoint of the last completed update is written.
@@ -118,11 +163,13 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
 
     out = Path(out)
     ckpt = out / "checkpoint"
-    init, update, _ = make_train(cfg, task, init_from)
-    update = jax.jit(update)
+    init, update = trainer.init, jax.jit(trainer.update)
+    fields = list(BOOKKEEPING + trainer.metrics)
+    plot = trainer.plot or plot_curve
+    n_updates, rollout = trainer.n_updates, trainer.rollout_size
     key = jax.random.PRNGKey(seed)
     rows: list[dict] = []
-    run_meta = {"config": json.loads(json.dumps(cfg.to_dict())), "seed": seed, "name": name}
+    run_meta = {"config": trainer.config, "seed": seed, "name": name}
     if has_run(ckpt):
         if not resume:
             raise CheckpointError(f"'{out}' already holds a training run; pass --resume to continue it "
@@ -132,7 +179,7 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
         # a resumed run may be extended (--steps larger); everything else must match
         same = lambda c: {k: v for k, v in (c or {}).items() if k != "total_steps"}  # noqa: E731
         if same(info.get("config")) != same(run_meta["config"]):
-            raise CheckpointError(f"cannot resume '{out}': its PPO config differs from this command's "
+            raise CheckpointError(f"cannot resume '{out}': its config differs from this command's "
                                   f"(only --steps may change)")
         for key in ("seed", "name"):
             if info.get(key) != run_meta[key]:
@@ -154,26 +201,26 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
     wall0 = rows[-1]["wall_s"] if rows else 0.0
 
     def meta() -> dict:
-        return {"name": name, "seed": seed, "steps": int(runner.update) * cfg.rollout_size,
-                "updates": int(runner.update), "ppo_config": run_meta["config"], "command": command,
+        return {"name": name, "seed": seed, "steps": int(runner.update) * rollout,
+                "updates": int(runner.update), trainer.config_key: run_meta["config"], "command": command,
                 **(extra_meta or {})}
 
     def checkpoint() -> int:
         """curve.csv then the run checkpoint, both for `runner`'s update; returns that update."""
         done = int(runner.update)
         kept = [r for r in rows if r["update"] <= done]
-        _write_curve(out / "curve.csv", kept)
+        _write_curve(out / "curve.csv", kept, fields)
         save_run(ckpt, runner, **run_meta, update=done)
-        plot_curve(kept, out / "curve.png", f"{name} (seed {seed})")
+        plot(kept, out / "curve.png", f"{name} (seed {seed})")
         return done
 
-    bar = tqdm(total=cfg.n_updates * cfg.rollout_size, initial=start * cfg.rollout_size, unit="step",
+    bar = tqdm(total=n_updates * rollout, initial=start * rollout, unit="step",
                unit_scale=True, disable=not progress, desc=f"train {name}", dynamic_ncols=True)
     t_last = time.perf_counter()
     stop = _StopSignals()
     try:
         with stop:
-            for u in range(start, cfg.n_updates):
+            for u in range(start, n_updates):
                 # `runner` stays the last completed update until its curve row is in `rows`:
                 # whatever interrupts this block, checkpoint() saves a state and a curve that agree
                 new_runner, metrics = update(runner)
@@ -181,33 +228,31 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, resume: bool = F
                 now = time.perf_counter()
                 dt, t_last = now - t_last, now
                 wall0 += dt
-                rows.append({"update": u + 1, "steps": (u + 1) * cfg.rollout_size, "wall_s": round(wall0, 3),
-                             "env_steps_per_s": cfg.rollout_size / dt, **{k: metrics[k] for k in CURVE_FIELDS[4:]}})
+                rows.append({"update": u + 1, "steps": (u + 1) * rollout, "wall_s": round(wall0, 3),
+                             "env_steps_per_s": rollout / dt, **{k: metrics[k] for k in trainer.metrics}})
                 runner = new_runner
-                bar.update(cfg.rollout_size)
-                bar.set_postfix(sps=f"{cfg.rollout_size / dt:,.0f}", ret=f"{metrics['mean_return']:.1f}",
-                                reached=f"{metrics['reached_fraction']:.2f}")
+                bar.update(rollout)
+                shown = {_short(k): metrics[k] for k in trainer.log_fields}
+                bar.set_postfix(sps=f"{rollout / dt:,.0f}", **{k: f"{v:.2f}" for k, v in shown.items()})
                 if not progress:  # one log line per update instead of the bar
-                    print(f"update {u + 1}/{cfg.n_updates} steps {(u + 1) * cfg.rollout_size} "
-                          f"sps {cfg.rollout_size / dt:.0f} return {metrics['mean_return']:.2f} "
-                          f"reached {metrics['reached_fraction']:.3f} touched {metrics['touched_fraction']:.3f}",
-                          flush=True)
+                    print(f"update {u + 1}/{n_updates} steps {(u + 1) * rollout} sps {rollout / dt:.0f} "
+                          + " ".join(f"{k} {v:.3f}" for k, v in shown.items()), flush=True)
                 if snapshot_every and (u + 1) % snapshot_every == 0:
-                    save_agent(out / "snapshots" / f"agent-u{u + 1:05d}.npz", runner.params, cfg.network,
-                               **meta(), snapshot_of=str(out))
+                    trainer.save(out / "snapshots" / f"agent-u{u + 1:05d}.npz", runner.params, **meta(),
+                                 snapshot_of=str(out))
                 saved = (u + 1) % checkpoint_every == 0
                 if saved:
                     checkpoint()
-                if stop.signum is not None and u + 1 < cfg.n_updates:
+                if stop.signum is not None and u + 1 < n_updates:
                     done = u + 1 if saved else checkpoint()
                     bar.close()
                     raise TrainingInterrupted(
-                        f"stopped by {signal.Signals(stop.signum).name} after update {done} of {cfg.n_updates}; "
+                        f"stopped by {signal.Signals(stop.signum).name} after update {done} of {n_updates}; "
                         f"checkpoint in {ckpt}; continue with --resume", stop.signum)
             # a stop asked for during the last update: the run is complete, finish it
             bar.close()
             checkpoint()
-            return save_agent(out / "agent.npz", runner.params, cfg.network, **meta())
+            return trainer.save(out / "agent.npz", runner.params, **meta())
     except TrainingInterrupted:
         raise
     except KeyboardInterrupt:

@@ -168,12 +168,13 @@ def search_attack(kind: str, eps_p: float, eps_xi: float, layout: Layout, setpoi
     return SEARCH_ATTACKS[kind](eps_p=eps_p, eps_xi=eps_xi, layout=layout, setpoint=setpoint)
 
 
-ATTACK_KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch")
+ATTACK_KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch", "learned")
 
 
 def parse_attack(spec: str, layout: Layout, setpoint: SetpointSchedule | None = None) -> list[Attack]:
     """`KIND[:EPS_P,EPS_XI]` (default budget 0.2,0) as the attack settings it stands for: one for
-    most kinds, one `ConstantBias` per corner / edge / face midpoint of the box for `bias`."""
+    most kinds, one `ConstantBias` per corner / edge / face midpoint of the box for `bias`;
+    `learned:NAME_OR_DIR` is a trained adversary (`multihyrl.adversary`) at its own budget."""
     from ..errors import MultiHyRLError
     from ..parsing import numbers
     from .noise import ConstantBias, SquareWave, UniformNoise
@@ -182,6 +183,12 @@ def parse_attack(spec: str, layout: Layout, setpoint: SetpointSchedule | None = 
     if kind not in ATTACK_KINDS:
         raise MultiHyRLError(f"--attack {spec}: expected KIND[:EPS_P,EPS_XI] with KIND one of "
                              f"{', '.join(ATTACK_KINDS)}")
+    if kind == "learned":
+        from ..adversary import learned_attack
+
+        if not budget:
+            raise MultiHyRLError(f"--attack {spec}: expected learned:NAME_OR_DIR (e.g. learned:adversary-normal)")
+        return [learned_attack(budget, layout, layout.schedule() if setpoint is None else setpoint)]
     eps_p, eps_xi = numbers(budget, 2, f"--attack {kind}", minimum=0.0) if budget else (0.2, 0.0)
     if kind == "square":
         return [SquareWave(eps_p, eps_xi)]

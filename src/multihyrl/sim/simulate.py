@@ -135,24 +135,47 @@ def _box_exit(a, d, bound):
     return jnp.min(jnp.clip(s, 0.0, 1.0) + jnp.where(out_end, 0.0, jnp.inf), axis=-1)
 
 
-def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: Attack, keys,
-             cfg: SimConfig = SimConfig()) -> Episodes:
-    """Simulate B episodes: starts (B, 3) = (x, y, theta), a batched attack (leading axis B),
-    keys (B, 2) per episode. `setpoint` is p* (2,) or a `layouts.SetpointSchedule` p*(t): each
-    sample's observation, controller and events use p* at that sample (App. C.1)."""
-    env = cfg.env
-    schedule = as_schedule(setpoint)
-    n_windows = schedule.n_windows(cfg.n_samples * env.dt)
-    starts = jnp.asarray(starts, jnp.float32)
-    n = starts.shape[0]
-    k_ctrl, k_attack = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
-    position, heading = starts[:, :2], starts[:, 2]
-    logic = controller.init(k_ctrl, position, heading, layout, schedule.at(0.0))
-    h = env.dt / cfg.substeps
-    radii = jnp.asarray(layout.radii, jnp.float32)
+@dataclass(frozen=True)
+class SampleAndHold:
+    """The loop of App. B.4 for B episodes, one sample at a time, given each sample's perturbation.
 
-    def hold(m: Motion, j, action, t0, target, window):
+    `simulate` drives it with an `Attack`; a learned adversary's training rollout
+    (`multihyrl.adversary`) drives it with its policy's outputs. Built inside a traced function
+    (its fields may be tracers); `layout` must be the same for the whole batch.
+    """
+
+    controller: Controller
+    layout: Layout
+    schedule: Any  # layouts.SetpointSchedule
+    cfg: SimConfig
+
+    @property
+    def n_windows(self) -> int:
+        return self.schedule.n_windows(self.cfg.n_samples * self.cfg.env.dt)
+
+    def start(self, starts, keys) -> tuple[SampleCarry, Array]:
+        """The carry at t = 0 (the controller's logic from its share of `keys`) and the (B, 2)
+        per-episode keys left for the attacker."""
+        n = starts.shape[0]
+        k_ctrl, k_attack = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
+        position, heading = starts[:, :2], starts[:, 2]
+        logic = self.controller.init(k_ctrl, position, heading, self.layout, self.schedule.at(0.0))
+        radii = jnp.asarray(self.layout.radii, jnp.float32)
+        clear = jnp.min(jnp.linalg.norm(position[:, None] - self.layout.centres_at(0.0), axis=-1) - radii, axis=-1)
+        nw = self.n_windows
+        motion = Motion(position=position, heading=heading, done=jnp.zeros(n, bool),
+                        outcome=jnp.zeros(n, jnp.int32),
+                        end_time=jnp.full(n, self.cfg.n_samples * self.cfg.env.dt, jnp.float32),
+                        path_length=jnp.zeros(n, jnp.float32), min_clearance=clear,
+                        hit_obstacle=jnp.full(n, -1, jnp.int32), arrival_time=jnp.full((n, nw), jnp.inf, jnp.float32),
+                        window_distance=jnp.full((n, nw), jnp.inf, jnp.float32))
+        return SampleCarry(motion, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32)), k_attack
+
+    def _hold(self, m: Motion, j, action, t0, target, window):
         """One chord of the held arc; ends the episode at the first event on it."""
+        cfg, env, layout = self.cfg, self.cfg.env, self.layout
+        h = env.dt / cfg.substeps
+        radii = jnp.asarray(layout.radii, jnp.float32)
         nxt, nhead = integrate(m.position, m.heading, action, h)
         d = nxt - m.position
         centres = layout.centres_at(t0 + (j + 0.5) * h)  # (N, 2), at the chord's mid-time
@@ -173,7 +196,7 @@ def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: A
         end = m.position + frac[:, None] * d
         seg_clear = jnp.min(close_obs - radii, axis=-1)
         arrive = live & jnp.isfinite(s_goal) & goal_first
-        this_window = jnp.arange(n_windows) == window
+        this_window = jnp.arange(self.n_windows) == window
         first_arrival = arrive[:, None] & this_window & ~jnp.isfinite(m.arrival_time)
         return Motion(position=jnp.where(live[:, None], end, m.position),
                       heading=jnp.where(live & ~event, nhead, m.heading),
@@ -187,16 +210,17 @@ def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: A
                       arrival_time=jnp.where(first_arrival, (t0 + (j + s_goal) * h)[:, None], m.arrival_time),
                       window_distance=m.window_distance), None
 
-    def sample(c: SampleCarry, k):
+    def advance(self, c: SampleCarry, k, dp, dth):
+        """Sample k: the controller sees the pose perturbed by (dp (B, 2), dth (B,)), its input is
+        held over [t_k, t_k + dt]. Returns the next carry and the sample's record
+        (position, heading, action, perceived position, logic) after the hold."""
+        cfg, env = self.cfg, self.cfg.env
         m = c.motion
         t = k * env.dt
-        target, window = schedule.at(t), schedule.window(t)
-        dp, dth = jax.vmap(lambda a, key, p, th, lg: a.perturbation(k, jax.random.fold_in(key, k), p, th,
-                                                                    controller, lg))(
-            attack, k_attack, m.position, m.heading, c.logic)
+        target, window = self.schedule.at(t), self.schedule.window(t)
         p_seen, th_seen = m.position + dp, m.heading + dth
-        obs = perceive(layout, target, p_seen, th_seen, t, env)
-        action, new_logic = controller.act(c.logic, obs, p_seen, th_seen, t, layout, target)
+        obs = perceive(self.layout, target, p_seen, th_seen, t, env)
+        action, new_logic = self.controller.act(c.logic, obs, p_seen, th_seen, t, self.layout, target)
         action = jnp.clip(action, -1.0, 1.0)
         done = m.done
         logic = jax.tree_util.tree_map(lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), b, a),
@@ -204,36 +228,57 @@ def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: A
         sign = jnp.sign(action[:, 1])
         flip = (sign != 0) & (c.last_turn_sign != 0) & (sign != c.last_turn_sign) & ~done
         last_sign = jnp.where((sign != 0) & ~done, sign, c.last_turn_sign)
-        m, _ = jax.lax.scan(lambda mm, j: hold(mm, j, action, t, target, window), m, jnp.arange(cfg.substeps))
-        in_window = (jnp.arange(n_windows) == window)[None, :] & ~done[:, None]
+        m, _ = jax.lax.scan(lambda mm, j: self._hold(mm, j, action, t, target, window), m, jnp.arange(cfg.substeps))
+        in_window = (jnp.arange(self.n_windows) == window)[None, :] & ~done[:, None]
         distance = jnp.linalg.norm(m.position - target, axis=-1)[:, None]
         m = m._replace(window_distance=jnp.where(in_window, distance, m.window_distance))
-        record = (m.position, m.heading, action, p_seen, logic) if cfg.record_trajectory else ()
+        record = (m.position, m.heading, action, p_seen, logic)
         return SampleCarry(m, logic, last_sign, c.turn_sign_changes + flip), record
 
-    init_clear = jnp.min(jnp.linalg.norm(position[:, None] - layout.centres_at(0.0), axis=-1) - radii, axis=-1)
-    motion = Motion(position=position, heading=heading, done=jnp.zeros(n, bool), outcome=jnp.zeros(n, jnp.int32),
-                    end_time=jnp.full(n, cfg.n_samples * env.dt, jnp.float32), path_length=jnp.zeros(n, jnp.float32),
-                    min_clearance=init_clear, hit_obstacle=jnp.full(n, -1, jnp.int32),
-                    arrival_time=jnp.full((n, n_windows), jnp.inf, jnp.float32),
-                    window_distance=jnp.full((n, n_windows), jnp.inf, jnp.float32))
-    carry = SampleCarry(motion, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
+    def outcome(self, m: Motion):
+        """(B,) EpisodeOutcome at the horizon: the event's, else settled / stuck by the distance
+        to p* of the last sample; and that distance."""
+        last_target = self.schedule.at(jnp.minimum(m.end_time, (self.cfg.n_samples - 1) * self.cfg.env.dt))
+        final_distance = jnp.linalg.norm(m.position - last_target, axis=-1)
+        outcome = jnp.where(m.done, m.outcome, jnp.where(final_distance <= self.cfg.settle_radius,
+                                                         EpisodeOutcome.SETTLED, EpisodeOutcome.STUCK))
+        return outcome, final_distance
+
+    def finish(self, final: SampleCarry, starts, records) -> Episodes:
+        """The `Episodes` of a finished batch; `records` stacked over samples (or () unrecorded)."""
+        m = final.motion
+        outcome, final_distance = self.outcome(m)
+        trace = None
+        if self.cfg.record_trajectory:
+            positions, headings, actions, perceived, logics = records
+            batch_first = lambda x: jnp.moveaxis(x, 0, 1)  # noqa: E731
+            trace = Trace(position=jnp.concatenate([starts[:, None, :2], batch_first(positions)], axis=1),
+                          heading=jnp.concatenate([starts[:, None, 2], batch_first(headings)], axis=1),
+                          action=batch_first(actions), perceived=batch_first(perceived),
+                          logic=jax.tree_util.tree_map(batch_first, logics))
+        return Episodes(outcome=outcome, time=m.end_time, final_position=m.position, final_heading=m.heading,
+                        final_distance=final_distance, path_length=m.path_length, min_clearance=m.min_clearance,
+                        u_r_sign_changes=final.turn_sign_changes, start=starts, hit_obstacle=m.hit_obstacle,
+                        arrival_time=m.arrival_time, window_distance=m.window_distance,
+                        stats=self.controller.summary(final.logic), trace=trace)
+
+
+def simulate(controller: Controller, layout: Layout, setpoint, starts, attack: Attack, keys,
+             cfg: SimConfig = SimConfig()) -> Episodes:
+    """Simulate B episodes: starts (B, 3) = (x, y, theta), a batched attack (leading axis B),
+    keys (B, 2) per episode. `setpoint` is p* (2,) or a `layouts.SetpointSchedule` p*(t): each
+    sample's observation, controller and events use p* at that sample (App. C.1)."""
+    starts = jnp.asarray(starts, jnp.float32)
+    loop = SampleAndHold(controller, layout, as_schedule(setpoint), cfg)
+    carry, k_attack = loop.start(starts, keys)
+
+    def sample(c: SampleCarry, k):
+        m = c.motion
+        dp, dth = jax.vmap(lambda a, key, p, th, lg: a.perturbation(k, jax.random.fold_in(key, k), p, th,
+                                                                    controller, lg))(
+            attack, k_attack, m.position, m.heading, c.logic)
+        c, record = loop.advance(c, k, dp, dth)
+        return c, record if cfg.record_trajectory else ()
+
     final, records = jax.lax.scan(sample, carry, jnp.arange(cfg.n_samples))
-    m = final.motion
-    last_target = schedule.at(jnp.minimum(m.end_time, (cfg.n_samples - 1) * env.dt))  # p* of the last sample
-    final_distance = jnp.linalg.norm(m.position - last_target, axis=-1)
-    outcome = jnp.where(m.done, m.outcome, jnp.where(final_distance <= cfg.settle_radius, EpisodeOutcome.SETTLED,
-                                                     EpisodeOutcome.STUCK))
-    trace = None
-    if cfg.record_trajectory:
-        positions, headings, actions, perceived, logics = records
-        batch_first = lambda x: jnp.moveaxis(x, 0, 1)  # noqa: E731
-        trace = Trace(position=jnp.concatenate([position[:, None], batch_first(positions)], axis=1),
-                      heading=jnp.concatenate([heading[:, None], batch_first(headings)], axis=1),
-                      action=batch_first(actions), perceived=batch_first(perceived),
-                      logic=jax.tree_util.tree_map(batch_first, logics))
-    return Episodes(outcome=outcome, time=m.end_time, final_position=m.position, final_heading=m.heading,
-                    final_distance=final_distance, path_length=m.path_length, min_clearance=m.min_clearance,
-                    u_r_sign_changes=final.turn_sign_changes, start=starts, hit_obstacle=m.hit_obstacle,
-                    arrival_time=m.arrival_time, window_distance=m.window_distance,
-                    stats=controller.summary(final.logic), trace=trace)
+    return loop.finish(final, starts, records)
