@@ -61,6 +61,36 @@ def test_clearance_is_zero_outside_the_set(sets):
     assert float(set_clearance(sets, 0, near_obstacle, layout)) <= 0.3 + 1e-5
 
 
+def test_the_outside_set_barrier_is_the_authors_reward(sets):
+    """Inside M^ext_0 only the obstacle counts; just outside, the barrier of the clipped distance to
+    the set plus 1 per second; far outside, the flat cost alone (the barrier is 0 beyond w_bev / 2)."""
+    from multihyrl import env as E
+    from multihyrl.config import PAPER
+    from multihyrl.hybrid.sets import outside_distances
+
+    task = set_task(sets, 0, set_barrier="outside")
+    layout = layouts.load("canonical")
+    grid = outside_distances(np.asarray(sets.labels), sets.partition, sets.distance_extent)[0]
+
+    def reward_at(x, y):
+        state = E.EnvState(position=jnp.array([x, y]), heading=jnp.float32(0.0), step=jnp.int32(0))
+        nxt, r, *_ = task.transition(state, jnp.zeros(2))  # u = 0: the vehicle stays put
+        return float(r), nxt
+
+    front = jnp.array([-3.0, 0.0])  # in front of the obstacle, near the set's boundary
+    assert bool(sets.in_canonical(0, front)) and set_clearance(sets, 0, front, layout) < E.boundary_distance(layout,
+                                                                                                            front)
+    inside, nxt = reward_at(-3.0, 0.0)
+    plain = E.reward(layout, (0.0, 0.0), nxt.position, nxt.heading, 0.05, PAPER)
+    assert inside == pytest.approx(float(plain), rel=1e-6)  # no barrier from the set inside it
+    far, nxt = reward_at(-2.0, -3.5)  # deep in M^ext_1 \ M^ext_0
+    assert float(sets._lookup(jnp.asarray(grid), sets.distance_extent, nxt.position)) > 1.0
+    plain = E.reward(layout, (0.0, 0.0), nxt.position, nxt.heading, 0.05, PAPER)
+    assert far == pytest.approx(float(plain) - PAPER.dt, rel=1e-5)
+    with pytest.raises(ValueError, match="set_barrier"):
+        set_task(sets, 0, set_barrier="nope")
+
+
 def test_train_hybrid_cli_records_its_inputs(tmp_path):
     """A tiny `multihyrl train hybrid` run: starts from the normal agent, records the sets' hash."""
     import json

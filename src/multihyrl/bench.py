@@ -112,14 +112,8 @@ def bench_env(cfg: EnvBenchConfig = EnvBenchConfig()) -> dict:
     }
 
 
-def bench_train(updates: int = 2, seed: int = 0, config: str = "paper") -> dict:
-    """End-to-end PPO throughput with a named config (`multihyrl bench train`): rollout of
-    8 x 2048 steps + 10 epochs of minibatch-64 updates, timed over `updates` updates after a
-    compile-and-warm-up update."""
-    from .learning.ppo import PRESETS, make_train
-
-    cfg = PRESETS[config]
-    init, update, _ = make_train(cfg)
+def _time_updates(init, update, updates: int, seed: int) -> tuple[float, list[float]]:
+    """(seconds of the compile-and-warm-up update, seconds of each of `updates` timed updates)."""
     update = jax.jit(update)
     runner = init(jax.random.PRNGKey(seed))
     start = time.perf_counter()
@@ -132,6 +126,18 @@ def bench_train(updates: int = 2, seed: int = 0, config: str = "paper") -> dict:
         runner, metrics = update(runner)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
+    return first, times
+
+
+def bench_train(updates: int = 2, seed: int = 0, config: str = "paper") -> dict:
+    """End-to-end PPO throughput with a named config (`multihyrl bench train`): rollout of
+    8 x 2048 steps + 10 epochs of minibatch-64 updates, timed over `updates` updates after a
+    compile-and-warm-up update."""
+    from .learning.ppo import PRESETS, make_train
+
+    cfg = PRESETS[config]
+    init, update, _ = make_train(cfg)
+    first, times = _time_updates(init, update, updates, seed)
     seconds = sum(times)
     return {
         "benchmark": "train",
@@ -144,6 +150,31 @@ def bench_train(updates: int = 2, seed: int = 0, config: str = "paper") -> dict:
         "update_seconds": times,
         "first_update_s": first,
         "estimated_5M_minutes": 5_000_000 / (updates * cfg.rollout_size / seconds) / 60,
+        "seed": seed,
+        **machine_info(),
+    }
+
+
+def bench_adversary(victim: str = "normal", updates: int = 3, seed: int = 0) -> dict:
+    """The learned adversary's PPO throughput against one victim (`multihyrl bench adversary`):
+    samples per second of a whole update (the victim's forward pass and logic, the holds, and the
+    adversary's epochs), timed over `updates` updates after a compile-and-warm-up update."""
+    from .adversary import AdversaryConfig, trainer
+
+    cfg = AdversaryConfig(victim=victim)
+    tr = trainer(cfg)
+    first, times = _time_updates(tr.init, tr.update, updates, seed)
+    seconds = sum(times)
+    return {
+        "benchmark": "adversary",
+        "victim": victim,
+        "samples_per_s": updates * cfg.rollout_size / seconds,
+        "best_update_samples_per_s": cfg.rollout_size / min(times),
+        "updates_timed": updates,
+        "samples_per_update": cfg.rollout_size,
+        "update_seconds": times,
+        "first_update_s": first,
+        "estimated_1M_minutes": 1_000_000 / (updates * cfg.rollout_size / seconds) / 60,
         "seed": seed,
         **machine_info(),
     }

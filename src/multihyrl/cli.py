@@ -206,11 +206,13 @@ def cmd_train_hybrid(args) -> None:
     # optional, and the authors' released pi_q are uncorrelated with their normal agent
     cfg = _ppo_config(args)
     init_params, init_info = (None, {}) if args.init == "none" else load_agent(agent_path(args.init))
-    task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction)
+    task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
+                    set_barrier=args.set_barrier)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
-                       "mode": args.mode, "critical_start_fraction": args.critical_start_fraction})
+                       "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
+                       "set_barrier": args.set_barrier})
 
 
 def cmd_train_adversary(args) -> None:
@@ -365,14 +367,22 @@ def cmd_experiment(args) -> None:
     robustness_options = {"attacks": args.attack, "eps_p": args.eps_p, "eps_xi": args.eps_xi, "layouts": args.layout,
                           "ics": args.ics}
     if args.name == "robustness":
-        from .robustness import ATTACKS
+        from .robustness import check_attack
 
-        unknown = sorted(set(args.attack or ()) - set(ATTACKS))
-        if unknown:
-            raise MultiHyRLError(f"--attack {', '.join(unknown)}: expected some of {', '.join(ATTACKS)}")
+        for kind in args.attack or ():
+            check_attack(kind)
         extra.update({k: v if k == "ics" else tuple(v) for k, v in robustness_options.items() if v}, quick=args.quick)
-    elif any(robustness_options.values()) or args.quick:
-        raise MultiHyRLError("--attack, --eps-p, --eps-xi, --layout, --ics and --quick apply to robustness only")
+    elif args.name in ("fig3", "fig6", "fig9") and args.attack:
+        from .layouts import load as load_layout
+        from .sim.attacks import parse_attack
+
+        for spec in args.attack:
+            parse_attack(spec, load_layout("paper-4"))  # a bad spec fails here, before any simulation
+        extra["attacks"] = tuple(args.attack)
+    if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.ics or args.quick
+                                      or (args.attack and args.name not in ("fig3", "fig6", "fig9"))):
+        raise MultiHyRLError("--eps-p, --eps-xi, --layout, --ics and --quick apply to robustness only, "
+                             "--attack to robustness, fig3, fig6 and fig9")
     result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
                  progress=not args.no_progress, **extra)
     print(Path(result["table"]).read_text())
@@ -384,14 +394,17 @@ def cmd_select(args) -> None:
     from .experiments import select_hybrid
     from .report import markdown_table, write_json
 
+    if args.attack and args.noise:
+        raise MultiHyRLError("give --noise (the square wave) or --attack, not both")
     noise = _noise(args)
     rows = select_hybrid(args.pi0, args.pi1, args.layout, noise, ics=args.ics, seed=args.seed, sets=args.sets,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, attacks=tuple(args.attack or ()))
     print(markdown_table(rows, [k for k in rows[0] if not k.endswith("_sha256")]))  # the hashes go to --json only
     print(f"best: pi0={rows[0]['pi0']} pi1={rows[0]['pi1']} ({rows[0]['failures']} failures)")
     if args.json:
         doc = {"command": _command_line(), "layouts": args.layout, "ics": args.ics, "seed": args.seed,
-               "noise": [list(n) for n in noise], "sets": args.sets or "shipped", "rows": rows}
+               **({"attacks": args.attack} if args.attack else {"noise": [list(n) for n in noise]}),
+               "sets": args.sets or "shipped", "rows": rows}
         print(f"wrote {write_json(doc, args.json)}")
 
 
@@ -408,6 +421,12 @@ def cmd_bench_train(args) -> None:
     from .bench import bench_train
 
     print_json(bench_train(updates=args.updates, seed=args.seed, config=args.config), args.json)
+
+
+def cmd_bench_adversary(args) -> None:
+    from .bench import bench_adversary
+
+    print_json(bench_adversary(victim=args.victim, updates=args.updates, seed=args.seed), args.json)
 
 
 def cmd_sets_certify(args) -> None:
@@ -568,6 +587,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--critical-start-fraction", type=FRACTION, default=0.0, metavar="F",
                    help="fraction of starts drawn near the critical points (default 0: uniform on M^ext_q, "
                         "docs/METHOD.md §12)")
+    p.add_argument("--set-barrier", choices=["inside", "outside"], default="inside",
+                   help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
+                        "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "
+                        "(docs/METHOD.md §12.1)")
     _training_arguments(p, default_out=None)
     p.set_defaults(func=cmd_train_hybrid)
     p = tsub.add_parser("adversary", help="a learned attacker (SA-RL) against a frozen victim, docs/METHOD.md §16",
@@ -623,7 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", action="append",
                    help="agent(s) to run (repeatable; default: fig3 normal, the others normal and hybrid)")
     p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
-    p.add_argument("--attack", action="append", help="robustness: attack(s) to run (default: all)")
+    p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
+                   help="robustness: attack kinds to run (default: all); fig3 / fig6 / fig9: attacks replacing "
+                        "the square-wave settings (repeatable; see evaluate)")
     p.add_argument("--eps-p", action="append", type=NONNEGATIVE, help="robustness: eps_p budgets at eps_xi = 0")
     p.add_argument("--eps-xi", action="append", type=NONNEGATIVE, help="robustness: eps_xi budgets at eps_p = 0")
     p.add_argument("--layout", action="append", metavar="NAME|FILE", help="robustness: layouts ('holdout': the "
@@ -654,6 +679,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "'holdout' name the shipped random layouts")
     p.add_argument("--ics", default="circle:7:100", help="paper | circle:R:N[:PHASE] | grid:... | FILE")
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets ('authors': theirs)")
+    p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
+                   help="score under these attacks instead of --noise (repeatable; see evaluate)")
     p.set_defaults(func=cmd_select)
 
     p = sub.add_parser("critical-points", help="Algorithm 1: critical points of an agent (canonical setting)",
@@ -699,6 +726,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--updates", type=POSITIVE_INT, default=2, help="PPO updates timed after a warm-up update")
     p.add_argument("--config", default="paper", choices=["paper"])
     p.set_defaults(func=cmd_bench_train)
+    p = bsub.add_parser("adversary", help="the learned adversary's PPO against a victim, samples/s",
+                        parents=[o["seed"], o["json"]])
+    p.add_argument("--victim", default="normal", metavar="AGENT")
+    p.add_argument("--updates", type=POSITIVE_INT, default=3, help="updates timed after a warm-up update")
+    p.set_defaults(func=cmd_bench_adversary)
     p = bsub.add_parser("sets", help="set-membership queries per second (Sets.contains) on a layout",
                         parents=[o["json"]])
     p.add_argument("--layout", default="paper-10")

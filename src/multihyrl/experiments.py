@@ -59,8 +59,8 @@ def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
         for i, attack in enumerate(ev.attacks):
             c = ev.counts(i)
             arr = ev.setting(i)
-            row = {"agent": ev.agent, "layout": ev.layout.name, "eps_p": float(attack.eps_p),
-                   "eps_xi": float(attack.eps_xi), **c,
+            row = {"agent": ev.agent, "layout": ev.layout.name, "attack": attack.label,
+                   "eps_p": round(float(attack.eps_p), 6), "eps_xi": round(float(attack.eps_xi), 6), **c,
                    "success_rate": report.success_rate(c),
                    "mean_time": round(float(arr.time.mean()), 3),
                    "mean_final_distance": round(float(arr.final_distance.mean()), 4),
@@ -73,24 +73,31 @@ def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
 
 def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "paper", seed: int = 0,
              out: str | Path, stem: str, record: bool = True, title: str | None = None,
-             progress: bool = True) -> dict:
-    """Every agent x layout x noise setting; figure, tables and JSON under `out`. The progress
-    bar counts (layout, agent) evaluations; the first of each compiles."""
+             progress: bool = True, attacks: tuple[str, ...] = ()) -> dict:
+    """Every agent x layout x noise setting; figure, tables and JSON under `out`. `attacks`
+    (`--attack KIND[:EPS_P,EPS_XI]` specs, `sim.attacks.parse_attack`) replace the square-wave
+    settings `noise` when given. The progress bar counts (layout, agent) evaluations; the first
+    of each compiles."""
     from tqdm import tqdm
+
+    from .sim.attacks import parse_attack
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = SimConfig(record_trajectory=record)
-    attacks = [SquareWave(*e) for e in noise]
+    specs = tuple(attacks)
     evaluations = []
     start = time.perf_counter()
     cases = [(name, agent) for name in layout_names for agent in agents]
     bar = tqdm(cases, desc=stem, unit="eval", disable=not progress)
     for layout_name, agent in bar:
-        bar.set_postfix_str(f"{agent} on {layout_name}, {len(attacks)} settings")
         layout = layouts.load(layout_name)
-        evaluations.append(evaluate(make_controller(agent), layout, attacks, for_layout(ics, layout), seed=seed,
-                                    agent=agent, cfg=cfg))
+        # one batched evaluation per attack type (settings of one type share a compiled simulation)
+        groups = [parse_attack(spec, layout) for spec in specs] if specs else [[SquareWave(*e) for e in noise]]
+        bar.set_postfix_str(f"{agent} on {layout_name}, {sum(map(len, groups))} settings")
+        controller = make_controller(agent)
+        evaluations += [evaluate(controller, layout, group, for_layout(ics, layout), seed=seed, agent=agent, cfg=cfg)
+                        for group in groups]
     bar.close()
     seconds = time.perf_counter() - start
     rows = summary_rows(evaluations)
@@ -99,7 +106,8 @@ def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "p
                            titles=[f"{ev.agent}, {ev.layout.name}" for ev in evaluations for _ in ev.attacks],
                            title=title)
     doc = {"experiment": stem, "agents": agents, "layouts": layout_names,
-           "noise": [list(e) for e in noise], "ics": ics, "seed": seed, "seconds": seconds,
+           **({"attacks": list(specs)} if specs else {"noise": [list(e) for e in noise]}), "ics": ics, "seed": seed,
+           "seconds": seconds,
            "episodes": sum(ev.n_starts * len(ev.attacks) for ev in evaluations), "summary": rows,
            "results": [ev.to_json() for ev in evaluations]}
     report.write_json(doc, out / f"{stem}.json")
@@ -124,30 +132,32 @@ EXPERIMENTS: dict = {}
 
 
 @experiment(default_agents=("normal",))
-def fig3(out: str | Path, agents: tuple[str, ...] = ("normal",), seed: int = 0, progress: bool = True) -> dict:
-    """Fig. 3: the normal agent on `paper-4` without noise and with position noise eps_p = 0.2."""
+def fig3(out: str | Path, agents: tuple[str, ...] = ("normal",), seed: int = 0, progress: bool = True,
+         attacks: tuple[str, ...] = ()) -> dict:
+    """Fig. 3: the normal agent on `paper-4` without noise and with position noise eps_p = 0.2
+    (`attacks`: other attacks instead)."""
     return run_grid(list(agents), ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], seed=seed, out=out, stem="fig3",
-                    progress=progress,
+                    progress=progress, attacks=attacks,
                     title="Fig. 3: one policy on paper-4, without noise and under position noise (eq. 15)")
 
 
 @experiment(default_agents=("normal", "hybrid"))
 def fig6(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: int = 0,
-         progress: bool = True) -> dict:
+         progress: bool = True, attacks: tuple[str, ...] = ()) -> dict:
     """Fig. 6: the normal agent and MultiHyRL on `paper-8` and `paper-10` under the four noise
-    settings of Sec. 5."""
+    settings of Sec. 5 (`attacks`: other attacks instead)."""
     return run_grid(list(agents), ["paper-8", "paper-10"], PAPER_NOISE, seed=seed, out=out, stem="fig6",
-                    progress=progress,
+                    progress=progress, attacks=attacks,
                     title="Fig. 6: the paper's four noise settings (eq. 15) on paper-8 and paper-10, 100 starts each")
 
 
 @experiment(default_agents=("normal", "hybrid"))
 def fig9(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: int = 0,
-         progress: bool = True) -> dict:
+         progress: bool = True, attacks: tuple[str, ...] = ()) -> dict:
     """App. C.2 / Fig. 9: `radii-varied` (radii 0.4-0.9, sets built for 0.5) under the four noise
-    settings of Sec. 5 from the paper's 100 starts."""
+    settings of Sec. 5 from the paper's 100 starts (`attacks`: other attacks instead)."""
     return run_grid(list(agents), ["radii-varied"], PAPER_NOISE, seed=seed, out=out, stem="fig9",
-                    progress=progress,
+                    progress=progress, attacks=attacks,
                     title="Fig. 9 (App. C.2): obstacles of radii 0.4-0.9, the paper's four noise settings")
 
 
@@ -160,7 +170,7 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     return moving.fig8(out, agents, seed=seed, runs=runs, progress=progress)
 
 
-@experiment(default_agents=("normal", "normal-noise", "hybrid", "authors-hybrid", "hybrid:hysteresis=off"))
+@experiment(default_agents=())
 def robustness(out: str | Path, agents: tuple[str, ...] = (), seed: int = 0, progress: bool = True,
                **options) -> dict:
     """Beyond the paper: every agent against every attack over a range of budgets (`multihyrl.robustness`).
@@ -189,12 +199,13 @@ def expand_layouts(names: list[str]) -> list[str]:
 
 def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noise=PAPER_NOISE, *,
                   ics: str = "circle:7:100", seed: int = 0, sets: str | None = None,
-                  progress: bool = True) -> list[dict]:
+                  progress: bool = True, attacks: tuple[str, ...] = ()) -> list[dict]:
     """Model selection of (pi_0, pi_1) on *validation* layouts: every pair under the hybrid
     supervisor (Sec. 4.5), every layout x noise setting; rows sorted best first (fewest failures,
     then fewest collisions). Keep the layouts of the reported figure out of `layout_names`, or
     the figure's numbers are biased by the selection. `validation` and `holdout` name the shipped
-    random layouts (artifacts/layouts/): choose on the first, report on the second.
+    random layouts (artifacts/layouts/): choose on the first, report on the second. `attacks`
+    (`--attack` specs) replace the square-wave settings `noise` when given.
 
     Policies are renamed to one fixed name so that each layout compiles once for all pairs."""
     from dataclasses import replace
@@ -211,7 +222,10 @@ def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noi
     policies = {a: replace(load_policy(a), name="candidate") for a in dict.fromkeys(pi0s + pi1s)}
     sha = {a: read_sidecar(agent_path(a)).get("params_sha256") for a in policies}
     cases = [(layouts.load(n), Path(n).stem if n.endswith(".json") else n) for n in expand_layouts(layout_names)]
-    attacks = [SquareWave(*e) for e in noise]
+    from .sim.attacks import parse_attack
+
+    groups = {name: [parse_attack(spec, layout) for spec in attacks] if attacks else [[SquareWave(*e) for e in noise]]
+              for layout, name in cases}  # one batched evaluation per attack type
     rows = []
     pairs = [(a, b) for a in pi0s for b in pi1s]
     for a, b in tqdm(pairs, desc="select", unit="pair", disable=not progress):
@@ -219,8 +233,9 @@ def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noi
         row = {"pi0": a, "pi1": b, "failures": 0, "stuck": 0, "collision": 0, "out_of_bounds": 0,
                "pi0_sha256": sha[a], "pi1_sha256": sha[b]}
         for layout, name in cases:
-            ev = evaluate(controller, layout, attacks, for_layout(ics, layout), seed=seed, agent="candidate")
-            f = report.failure_totals(ev.setting(i).outcome for i in range(len(attacks)))
+            evs = [evaluate(controller, layout, group, for_layout(ics, layout), seed=seed, agent="candidate")
+                   for group in groups[name]]
+            f = report.failure_totals(ev.setting(i).outcome for ev in evs for i in range(len(ev.attacks)))
             row[f"failures:{name}"] = f["failures"]
             for k in ("failures", "stuck", "collision", "out_of_bounds"):
                 row[k] += f[k]

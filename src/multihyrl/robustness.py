@@ -2,9 +2,14 @@
 
 Attacks (`sim.noise`, `sim.attacks`): `square` (eq. 15), `uniform` (i.i.d. in the box), `bias`
 (the worst of the box's constant offsets, per start), `action`, `lookahead` and `switch` (search
-attacks, white box), and `worst`: per start, a success only if it succeeds under every attack
-run. Budgets sweep eps_p at eps_xi = 0 and eps_xi at eps_p = 0. Each (agent, layout, attack) is one
+attacks, white box), `learned:NAME` (a trained adversary, `multihyrl.adversary`, run at its own
+budget only), and `worst`: per start, a success only if it succeeds under every attack run.
+Budgets sweep eps_p at eps_xi = 0 and eps_xi at eps_p = 0. Each (agent, layout, attack) is one
 batched simulation over all budgets (and for `bias`, all offsets).
+
+Agents by default: the normal agent, the noise-trained PPO baseline, MultiHyRL under the paper's
+focus rule and under the band rule (`hybrid:band=0.85`, eps*_lambda = 0.30, docs/METHOD.md §8.1),
+the authors' MultiHyRL, and the ablation without hysteresis.
 """
 
 from __future__ import annotations
@@ -21,8 +26,13 @@ from .sim.attacks import box_offsets, search_attack
 from .sim.ics import for_layout
 from .types import EpisodeOutcome
 
-ATTACKS = ("square", "uniform", "bias", "action", "lookahead", "switch")
+ATTACKS = ("square", "uniform", "bias", "action", "lookahead", "switch", "learned:adversary-normal",
+           "learned:adversary-hybrid")
 """The attacks run by default; `worst` is derived from those run."""
+KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch")
+"""The attack kinds swept over every budget (`learned:NAME` is run at its adversary's budget)."""
+BAND = 0.85
+"""The band rule's beta in the default agents: 2 sqrt(2) x 0.3, so eps*_lambda = 0.30."""
 
 SEVERITY = (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS, EpisodeOutcome.STUCK, EpisodeOutcome.SETTLED,
             EpisodeOutcome.REACHED)
@@ -31,7 +41,8 @@ SEVERITY = (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS, EpisodeOutco
 
 @dataclass(frozen=True)
 class RobustnessConfig:
-    agents: tuple[str, ...] = ("normal", "normal-noise", "hybrid", "authors-hybrid", "hybrid:hysteresis=off")
+    agents: tuple[str, ...] = ("normal", "normal-noise", "hybrid", f"hybrid:band={BAND:g}", "authors-hybrid",
+                               "hybrid:hysteresis=off")
     attacks: tuple[str, ...] = ATTACKS
     eps_p: tuple[float, ...] = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4)  # at eps_xi = 0
     eps_xi: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5)  # at eps_p = 0
@@ -70,9 +81,42 @@ def _per_budget(ev, n_budgets: int, per_budget: int) -> dict[str, np.ndarray]:
     return out
 
 
+def check_attack(kind: str) -> None:
+    """Refuse an attack name that is neither a kind nor `learned:NAME_OR_DIR` of an existing adversary."""
+    from .errors import MultiHyRLError
+
+    if kind.startswith("learned:"):
+        from .adversary import adversary_path
+
+        adversary_path(kind.partition(":")[2])
+    elif kind not in KINDS:
+        raise MultiHyRLError(f"--attack {kind}: expected some of {', '.join(KINDS)} or learned:NAME_OR_DIR")
+
+
+def learned_budget(kind: str) -> tuple[float, float]:
+    from .adversary import load_adversary
+
+    cfg = load_adversary(kind.partition(":")[2])[1]
+    return float(cfg.eps_p), float(cfg.eps_xi)
+
+
 def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed: int) -> dict[str, np.ndarray]:
-    """One batched simulation of an agent under one attack kind at every budget: arrays (budgets, starts)."""
+    """One batched simulation of an agent under one attack kind at every budget: arrays (budgets, starts).
+    A learned adversary runs at its own budget; elsewhere its outcomes read `reached` (it takes no
+    part in `worst` there) and no row is written for them."""
     schedule = layout.schedule()
+    if kind.startswith("learned:"):
+        from .adversary import learned_attack
+
+        attack = learned_attack(kind.partition(":")[2], layout, schedule)
+        ev = evaluate(controller, layout, [attack], starts, seed=seed, agent=agent, cfg=SimConfig())
+        one = {k: v[0, 0] for k, v in _per_budget(ev, 1, 1).items()}
+        own = [j for j, b in enumerate(budgets) if b == (float(attack.eps_p), float(attack.eps_xi))]
+        out = {k: np.stack([v if j in own else np.full_like(v, EpisodeOutcome.REACHED if k == "outcome" else
+                                                             (np.inf if k == "min_clearance" else 0))
+                            for j in range(len(budgets))]) for k, v in one.items()}
+        out["run"] = np.array([j in own for j in range(len(budgets))])
+        return out
     if kind == "bias":
         offsets = [box_offsets(ep, exi) or [(0.0, 0.0, 0.0)] for ep, exi in budgets]
         width = max(len(o) for o in offsets)
@@ -112,13 +156,17 @@ def _row(agent, kind, budget, layout_name, arrays, j) -> dict:
 
 def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: bool = True) -> dict:
     """Every agent x layout x attack x budget; JSON, Markdown and the figure under `out`."""
+    import jax
     from tqdm import tqdm
 
     from .experiments import expand_layouts, make_controller
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    budgets = cfg.budgets
+    for kind in cfg.attacks:
+        check_attack(kind)
+    # a learned adversary's budget joins the sweep (one more budget if it is not on the grid)
+    budgets = list(dict.fromkeys(cfg.budgets + [learned_budget(k) for k in cfg.attacks if k.startswith("learned:")]))
     names = expand_layouts(list(cfg.layouts))
     rows = []
     t0 = time.perf_counter()
@@ -137,31 +185,48 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
         stacked = {"outcome": worst_outcome(np.stack([v["outcome"] for v in per_attack.values()]), axis=0),
                    "min_clearance": np.min([v["min_clearance"] for v in per_attack.values()], axis=0)}
         for kind, arrays in [*per_attack.items(), ("worst", stacked)]:
-            rows += [_row(agent, kind, b, label, arrays, j) for j, b in enumerate(budgets)]
+            rows += [_row(agent, kind, b, label, arrays, j) for j, b in enumerate(budgets)
+                     if arrays.get("run", np.ones(len(budgets), bool))[j]]
+        # every (agent, layout, attack) compiles its own simulation; each executable keeps memory
+        # mappings, and a long grid would reach the kernel's limit on them (vm.max_map_count)
+        jax.clear_caches()
     bar.close()
     seconds = time.perf_counter() - t0
     summary = pooled(rows)
-    certified = certify(names)
+    certified = certify(names, bands=sorted({band_of(a) for a in cfg.agents if band_of(a) > 0}))
     doc = {"experiment": "robustness", "config": {**cfg.__dict__, "budgets": budgets, "layout_files": names},
            "seconds": seconds, "certified": certified, "summary": summary, "rows": rows}
     report.write_json(doc, out / "robustness.json")
     (out / "robustness.md").write_text(report.markdown_table(_table(summary)) + "\n")
-    figure = plot(summary, out / "robustness.png", {k: v["eps_star_q"] for k, v in certified.items()})
+    figure = plot(summary, out / "robustness.png", certified)
     return {"figure": str(figure), "table": str(out / "robustness.md"), "json": str(out / "robustness.json"),
             "csv": str(report.write_csv(_table(summary), out / "robustness.csv")), "seconds": seconds,
             "episodes": int(sum(r["episodes"] for r in rows if r["attack"] in cfg.attacks)), "rows": summary}
 
 
-def certify(names: list[str]) -> dict[str, dict]:
-    """`hybrid.sets.certified_budgets` of the shipped sets on each layout."""
+def band_of(agent: str) -> float:
+    """The band rule's beta of an agent spec (`hybrid:...,band=B`), 0 for any other agent."""
+    for item in agent.partition(":")[2].split(",") if agent.startswith("hybrid:") else ():
+        key, _, value = item.partition("=")
+        if key == "band":
+            return float(value)
+    return 0.0
+
+
+def certify(names: list[str], bands: list[float] = ()) -> dict[str, dict]:
+    """`hybrid.sets.certified_budgets` of the shipped sets on each layout, under the paper's focus
+    rule and under each band rule in `bands` (`eps_star_lambda_band_B`)."""
     from .hybrid.sets import certified_budgets, load
 
     sets = load()
     out = {}
     for name in names:
-        c = certified_budgets(sets, layouts.load(name))
-        out[Path(name).stem if name.endswith(".json") else name] = {k: c[k] for k in (
-            "eps_star_q", "eps_star_lambda", "gap_q", "gap_lambda", "narrowest_lambda_pair")}
+        layout = layouts.load(name)
+        c = certified_budgets(sets, layout)
+        entry = {k: c[k] for k in ("eps_star_q", "eps_star_lambda", "gap_q", "gap_lambda", "narrowest_lambda_pair")}
+        for band in bands:
+            entry[f"eps_star_lambda_band_{band:g}"] = certified_budgets(sets.with_band(band), layout)["eps_star_lambda"]
+        out[Path(name).stem if name.endswith(".json") else name] = entry
     return out
 
 
@@ -208,9 +273,11 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
                 x, y, lo, hi = map(np.array, zip(*pts))
                 (line,) = ax.plot(x, y, marker="o", ms=3, lw=1.2, label=agent)
                 ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
-            if certified and axis_key == "eps_p":
-                for value in certified.values():
-                    ax.axvline(value, color="k", ls=":", lw=0.8)
+            if certified and axis_key == "eps_p":  # eps*_q (dotted) and the band rule's eps*_lambda (dashed)
+                for entry in certified.values():
+                    ax.axvline(entry["eps_star_q"], color="k", ls=":", lw=0.8)
+                    for key in (k for k in entry if k.startswith("eps_star_lambda_band_")):
+                        ax.axvline(entry[key], color="0.4", ls="--", lw=0.8)
             ax.set(ylim=(-0.02, 1.02), xlabel=f"{axis_key} ({other} = 0)")
             ax.grid(alpha=0.3)
             if r == 0:
@@ -219,7 +286,7 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
                 ax.set_ylabel("success rate")
     handles, labels = axes[0][0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
-    fig.suptitle("Success under attacks on the observation (95% Wilson bands); worst = every attack at once",
-                 fontsize=10)
+    fig.suptitle("Success under attacks on the observation (95% Wilson bands); worst = every attack at once; "
+                 "dotted: eps*_q, dashed: eps*_lambda of the band rule", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 0.96))
     return save_figure(fig, path, tight=False)

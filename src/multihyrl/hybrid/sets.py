@@ -198,6 +198,19 @@ def boundary_distances(labels: np.ndarray, cfg: PartitionConfig, extent: float) 
     return np.stack(out).astype(np.float32)
 
 
+def outside_distances(labels: np.ndarray, cfg: PartitionConfig, extent: float) -> np.ndarray:
+    """For q = 0, 1: the distance from each cell outside M^ext_q to the set (0 inside), on the
+    same window as `boundary_distances`."""
+    from scipy.ndimage import distance_transform_edt
+
+    n = labels.shape[0]
+    res = 2 * cfg.cache_extent / (n - 1)
+    k = int(round((cfg.cache_extent - extent) / res))
+    window = labels[k:n - k, k:n - k]
+    out = [distance_transform_edt(~((window == q) | (window == 2))) * res for q in (0, 1)]
+    return np.stack(out).astype(np.float32)
+
+
 def from_arrays(labels: np.ndarray, critical_points, partition: PartitionConfig = PartitionConfig(),
                 voronoi: VoronoiConfig = VoronoiConfig(), distance_extent: float = 6.0) -> Sets:
     dist = boundary_distances(labels, partition, distance_extent)

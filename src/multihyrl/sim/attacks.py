@@ -3,7 +3,8 @@
 At every sample the attacker adds m = (dp, dtheta) to the measured pose with |dp_x|, |dp_y| <= eps_p
 and |dtheta| <= eps_xi; the image, the vector and the supervisor's (q, lambda) logic all see the
 perturbed pose. The search attacks know the true state and the controller (white box): per
-sample they try K candidate perturbations of the box, each through the victim (its logic jump
+sample they try K candidate perturbations of the box (K = 8 in the square wave's orthant for
+`action` / `lookahead`, 13 over the whole box for `switch`), each through the victim (its logic jump
 included) in one batched call, and apply the best one. The binary image has no gradient, so
 candidate search replaces the gradient step of the MAD attack (SA-PPO). Sample 0 is noiseless,
 as for the square wave.
@@ -40,10 +41,14 @@ from ..types import Attack, Perceived
 UNIT_BOX = np.array([s for s in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(s)], np.float32)
 """The 26 corners, edge and face midpoints of the unit box [-1, 1]^3 (dx, dy, dtheta)."""
 
-FIXED_CANDIDATES = np.array([s for s in UNIT_BOX if s[0] != 0 and s[1] != 0]  # 12: position corners
-                            + [(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)], np.float32)
-"""The 16 fixed candidates of the search attacks (position corners at dtheta in {-1, 0, 1}, and the
-position edge midpoints), before scaling by (eps_p, eps_p, eps_xi); random points are added."""
+FIXED_CANDIDATES = np.array([(1, 1, 1), (1, -1, 1), (-1, 1, 1), (-1, -1, 1), (1, 0, 1), (-1, 0, 1), (0, 1, 1),
+                             (0, -1, 1)], np.float32)
+"""The 8 fixed candidates of the whole-box search (`switch`): the position corners and edge
+midpoints (dtheta at +1; the sets see the position only), before scaling by (eps_p, eps_p, eps_xi)."""
+
+SQUARE_CANDIDATES = np.array([(1, -1, 1), (1, 0, 1), (0, -1, 1)], np.float32)
+"""The fixed candidates of the alternating search (`action`, `lookahead`) at m = +1, scaled by m:
+eq. 15's corner and the two edge midpoints beside it (every other corner folds onto one of these)."""
 
 
 def box_offsets(eps_p: float, eps_xi: float) -> list[tuple[float, float, float]]:
@@ -71,19 +76,21 @@ class SearchAttack(Attack):
     eps_xi: float = 0.0
     layout: Any = None  # the Layout attacked
     setpoint: Any = None  # its SetpointSchedule
-    random_candidates: int = 8
+    random_candidates: int = 4
     env: EnvConfig = field(default_factory=lambda: EVAL)
 
     alternate: bool = True
 
     def candidates(self, key, k=0):
-        """(1 + 16 + R, 3): the zero perturbation first, then the fixed and R random ones, scaled.
-        With `alternate`, every candidate is folded into the orthant of the square wave's sign at
-        sample k (dx m >= 0, dy m <= 0, dtheta m >= 0, m = m_sgn(k) of eq. 15): the search refines
-        eq. 15's alternating corner instead of giving up its alternation, which is what hurts."""
+        """(1 + F + R, 3): the zero perturbation first, then the F fixed and R random ones, scaled.
+        With `alternate`, every candidate lies in the orthant of the square wave's sign at sample k
+        (dx m >= 0, dy m <= 0, dtheta m >= 0, m = m_sgn(k) of eq. 15; F = 3, `SQUARE_CANDIDATES`):
+        the search refines eq. 15's alternating corner instead of giving up its alternation, which is
+        what hurts. Without it, F = 8 (`FIXED_CANDIDATES`) over the whole box."""
         scale = jnp.stack([self.eps_p, self.eps_p, self.eps_xi]).astype(jnp.float32)
         rand = jax.random.uniform(key, (self.random_candidates, 3), minval=-1.0, maxval=1.0)
-        unit = jnp.concatenate([jnp.zeros((1, 3)), jnp.asarray(FIXED_CANDIDATES), rand])
+        fixed = SQUARE_CANDIDATES if self.alternate else FIXED_CANDIDATES
+        unit = jnp.concatenate([jnp.zeros((1, 3)), jnp.asarray(fixed), rand])
         if self.alternate:
             m = jnp.where(jnp.asarray(k) % 2 == 1, -1.0, 1.0)
             unit = jnp.abs(unit) * jnp.stack([m, -m, m])

@@ -74,6 +74,15 @@ class ConstantBias(Attack):
         return jnp.stack([self.dx * on, self.dy * on]).astype(jnp.float32), jnp.float32(self.dtheta) * on
 
     @property
+    def eps_p(self):
+        """The smallest position budget holding the offset: max(|dx|, |dy|)."""
+        return jnp.maximum(jnp.abs(self.dx), jnp.abs(self.dy))
+
+    @property
+    def eps_xi(self):
+        return jnp.abs(self.dtheta)
+
+    @property
     def label(self) -> str:
         return f"bias({float(self.dx):g},{float(self.dy):g},{float(self.dtheta):g})"
 
