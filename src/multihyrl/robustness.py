@@ -268,11 +268,15 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
             for agent in agents:
                 pts = sorted((s[axis_key], s["success_rate"], *s["ci95"]) for s in summary
                              if s["agent"] == agent and s["attack"] == attack and s[other] == 0.0)
-                if len(pts) < 2:
+                if not pts:
                     continue
                 x, y, lo, hi = map(np.array, zip(*pts))
-                (line,) = ax.plot(x, y, marker="o", ms=3, lw=1.2, label=agent)
-                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
+                color = f"C{agents.index(agent) % 10}"
+                if len(pts) == 1:  # one budget (a learned adversary's): a point with its interval
+                    ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o", ms=4, color=color, capsize=3, label=agent)
+                    continue
+                ax.plot(x, y, marker="o", ms=3, lw=1.2, color=color, label=agent)
+                ax.fill_between(x, lo, hi, color=color, alpha=0.15)
             if certified and axis_key == "eps_p":  # eps*_q (dotted) and the band rule's eps*_lambda (dashed)
                 for entry in certified.values():
                     ax.axvline(entry["eps_star_q"], color="k", ls=":", lw=0.8)
@@ -284,8 +288,13 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
                 ax.set_title(attack, fontsize=9)
             if c == 0:
                 ax.set_ylabel("success rate")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
+    seen = {}
+    for ax in axes.ravel():  # one legend entry per agent, from whichever panel drew it
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="lower center", ncol=min(len(seen), 6), fontsize=8,
+                   frameon=False)
     fig.suptitle("Success under attacks on the observation (95% Wilson bands); worst = every attack at once; "
                  "dotted: eps*_q, dashed: eps*_lambda of the band rule", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 0.96))
