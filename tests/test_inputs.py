@@ -131,6 +131,14 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["arc", "--layout", "paper-4", "--start", "-2,-2", "--out", "x.png"], "inside an obstacle"),
     (["train", "normal", "--set", "n_envs=two", "--out", "x"], "--set n_envs must be an integer"),
     (["train", "normal", "--set", "nope=1", "--out", "x"], "expected FIELD=VALUE"),
+    (["evaluate", "--layout", "paper-4", "--attack", "learned:"], "expected learned:NAME_OR_DIR"),
+    (["evaluate", "--layout", "paper-4", "--attack", "learned:nope"], "no adversary 'nope'"),
+    (["evaluate", "--layout", "paper-4", "--agent", "hybrid:band=-1"], "band must be >= 0"),
+    (["train", "adversary", "--out", "x", "--set", "n_minibatches=7"], "does not divide the rollout"),
+    (["train", "adversary", "--out", "x", "--eps-p", "0"], "one > 0"),
+    (["experiment", "fig8", "--attack", "square"], "--attack to robustness, fig3, fig6 and fig9"),
+    (["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0,0", "--attack", "square"],
+     "not both"),
 ])
 def test_bad_numbers_and_places_get_one_line(capsys, argv, expected):
     assert expected in one_error(capsys, *argv)
