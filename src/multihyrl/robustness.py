@@ -261,18 +261,22 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
     plt = _pyplot()
     attacks = list(dict.fromkeys(s["attack"] for s in summary))
     agents = list(dict.fromkeys(s["agent"] for s in summary))
-    fig, axes = plt.subplots(2, len(attacks), figsize=(3.1 * len(attacks), 6.0), squeeze=False, sharey=True)
+    sweeps = [(k, o) for k, o in (("eps_p", "eps_xi"), ("eps_xi", "eps_p"))
+              if any(s[o] == 0.0 and s[k] > 0 for s in summary)] or [("eps_p", "eps_xi")]  # rows with data only
+    fig, axes = plt.subplots(len(sweeps), len(attacks), figsize=(3.1 * len(attacks), 3.0 * len(sweeps) + 0.6),
+                             squeeze=False, sharey=True)
     for c, attack in enumerate(attacks):
-        for r, (axis_key, other) in enumerate((("eps_p", "eps_xi"), ("eps_xi", "eps_p"))):
+        for r, (axis_key, other) in enumerate(sweeps):
             ax = axes[r][c]
-            for agent in agents:
+            for a, agent in enumerate(agents):
                 pts = sorted((s[axis_key], s["success_rate"], *s["ci95"]) for s in summary
                              if s["agent"] == agent and s["attack"] == attack and s[other] == 0.0)
                 if not pts:
                     continue
                 x, y, lo, hi = map(np.array, zip(*pts))
-                color = f"C{agents.index(agent) % 10}"
-                if len(pts) == 1:  # one budget (a learned adversary's): a point with its interval
+                color = f"C{a % 10}"
+                if len(pts) == 1:  # one budget (a learned adversary's): points side by side with intervals
+                    x = x + 0.006 * (a - (len(agents) - 1) / 2)
                     ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o", ms=4, color=color, capsize=3, label=agent)
                     continue
                 ax.plot(x, y, marker="o", ms=3, lw=1.2, color=color, label=agent)
@@ -297,5 +301,5 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
                    frameon=False)
     fig.suptitle("Success under attacks on the observation (95% Wilson bands); worst = every attack at once; "
                  "dotted: eps*_q, dashed: eps*_lambda of the band rule", fontsize=10)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.96))
+    fig.tight_layout(rect=(0, 0.1 if len(sweeps) == 1 else 0.07, 1, 0.92 if len(sweeps) == 1 else 0.96))
     return save_figure(fig, path, tight=False)
