@@ -121,19 +121,10 @@ class AdversaryConfig:
         return {f.name: f for f in dataclasses.fields(cls) if f.name != "victim"}
 
     def with_overrides(self, assignments: list[str]) -> "AdversaryConfig":
-        """`FIELD=VALUE` strings applied in order, typed by the field's default."""
-        changes: dict[str, Any] = {}
-        fields = self.overridable()
-        for item in assignments:
-            name, eq, value = item.partition("=")
-            if not eq or name not in fields:
-                raise MultiHyRLError(f"--set {item}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
-            kind = type(getattr(self, name))
-            try:
-                changes[name] = kind(float(value)) if kind is int and float(value).is_integer() else kind(value)
-            except ValueError:
-                raise MultiHyRLError(f"--set {item}: {name} takes a {kind.__name__}") from None
-        return dataclasses.replace(self, **changes).checked()
+        """`FIELD=VALUE` strings applied in order, each checked against the field's type."""
+        from .parsing import with_overrides
+
+        return with_overrides(self, assignments, self.overridable()).checked()
 
     def checked(self) -> "AdversaryConfig":
         """Refuse settings that cannot train (a clear error, never a silent clamp)."""

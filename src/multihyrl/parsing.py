@@ -60,3 +60,25 @@ INTEGER = arg_type("an integer", integer=True)
 POSITIVE = arg_type("a positive number", minimum=0.0, exclusive=True)
 NONNEGATIVE = arg_type("a number >= 0", minimum=0.0)
 FRACTION = arg_type("a number in [0, 1]", minimum=0.0, maximum=1.0)
+
+
+def with_overrides(config, assignments: list[str], fields: dict):
+    """A frozen config dataclass with `--set FIELD=VALUE` assignments applied in order, each value
+    checked against its field's type (`fields`: name -> dataclasses.Field, the overridable ones)."""
+    import dataclasses
+
+    changes = {}
+    for item in assignments:
+        key, eq, value = item.partition("=")
+        if key not in fields or not eq:
+            raise MultiHyRLError(f"--set {item}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
+        kind = type(fields[key].default)
+        if kind is bool:
+            if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                raise MultiHyRLError(f"--set {item}: '{value}' is not true/false")
+            changes[key] = value.lower() in ("1", "true", "yes")
+        elif kind is str:
+            changes[key] = value
+        else:
+            changes[key] = number(value, f"--set {key}", integer=kind is int)
+    return dataclasses.replace(config, **changes)

@@ -74,24 +74,9 @@ class PPOConfig:
 
     def with_overrides(self, assignments: list[str]) -> "PPOConfig":
         """This config with `FIELD=VALUE` assignments applied, each checked against the field's type."""
-        from ..errors import MultiHyRLError
-        from ..parsing import number
+        from ..parsing import with_overrides
 
-        fields, changes = self.overridable(), {}
-        for item in assignments:
-            key, eq, value = item.partition("=")
-            if key not in fields or not eq:
-                raise MultiHyRLError(f"--set {item}: expected FIELD=VALUE with FIELD one of {', '.join(fields)}")
-            kind = type(fields[key].default)
-            if kind is bool:
-                if value.lower() not in ("1", "true", "yes", "0", "false", "no"):
-                    raise MultiHyRLError(f"--set {item}: '{value}' is not true/false")
-                changes[key] = value.lower() in ("1", "true", "yes")
-            elif kind is str:
-                changes[key] = value
-            else:
-                changes[key] = number(value, f"--set {key}", integer=kind is int)
-        return self.replace(**changes)
+        return with_overrides(self, assignments, self.overridable())
 
     @property
     def rollout_size(self) -> int:
