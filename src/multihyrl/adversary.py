@@ -48,7 +48,7 @@ from .errors import MultiHyRLError
 from .layouts import Layout, SetpointSchedule, random_layout
 from .learning.checkpoint import load_model, save_model
 from .learning.networks import gaussian_entropy, gaussian_log_prob
-from .learning.ppo import gae
+from .learning.ppo import gae, make_optimizer
 from .sim.simulate import SampleAndHold, SimConfig
 from .types import Attack, EpisodeOutcome
 
@@ -292,8 +292,7 @@ def sample_reward(cfg: AdversaryConfig, layout, setpoint, motion_before, motion_
 def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL):
     """(init, update) of the adversary's PPO against `victim` (a Controller) on the layout `pool`."""
     cfg = cfg.checked()
-    optimizer = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
-                            optax.adam(cfg.learning_rate, eps=cfg.adam_eps))
+    optimizer = make_optimizer(cfg)  # the vehicle's PPO optimizer: gradient clip, then Adam
     sim_cfg = SimConfig(env=env)
     n, K = cfg.episodes_per_layout, cfg.horizon
     pool_n = int(jnp.shape(pool.radii)[0])
