@@ -49,6 +49,7 @@ from .layouts import Layout, SetpointSchedule, random_layout
 from .learning.checkpoint import load_model, save_model
 from .learning.networks import gaussian_entropy, gaussian_log_prob
 from .learning.ppo import gae, make_optimizer
+from .parsing import hyperparameter as _hp
 from .sim.simulate import SampleAndHold, SimConfig
 from .types import Attack, EpisodeOutcome
 
@@ -58,10 +59,6 @@ OBS_SIZE = 2 + 2 + 3 * N_NEAREST + 3 + 2
 """Size of `adversary_observation`."""
 PAD_CENTRE = 100.0
 """Where `layout_pool` parks the padding obstacles (never seen, never nearest, never reached)."""
-
-
-def _hp(default, help: str):
-    return field(default=default, metadata={"help": help})
 
 
 @dataclass(frozen=True)

@@ -508,36 +508,26 @@ def _options() -> dict[str, argparse.ArgumentParser]:
     }
 
 
-def _training_arguments(p, default_out: str | None) -> None:
-    """The options every `multihyrl train ...` command shares."""
+def _training_arguments(p, default_out: str | None, config_cls=None, *, model: str = "agent",
+                        steps_help: str = "total env steps (default: the config's, 5,000,000 for paper)") -> None:
+    """The options every `multihyrl train ...` command shares; `--set` lists `config_cls`'s fields
+    (default PPOConfig, which also gets `--config`)."""
     from .learning.ppo import PPOConfig
 
-    p.add_argument("--steps", type=POSITIVE_INT, help="total env steps (default: the config's, 5,000,000 for paper)")
+    ppo = config_cls is None
+    config_cls = config_cls or PPOConfig
+    p.add_argument("--steps", type=POSITIVE_INT, help=steps_help)
     p.add_argument("--out", default=default_out, required=default_out is None, metavar="DIR")
     p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
-    p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
+    if ppo:
+        p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
     fields = ", ".join(f"{name} ({f.metadata['help']}; default {f.default})"
-                       for name, f in PPOConfig.overridable().items())
+                       for name, f in config_cls.overridable().items())
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help=f"override one PPO field (repeatable). Fields: {fields}")
+                   help=f"override one {'PPO field' if ppo else 'setting'} (repeatable). Fields: {fields}")
     p.add_argument("--checkpoint-every", type=POSITIVE_INT, default=10, metavar="UPDATES")
     p.add_argument("--snapshot-every", type=NONNEGATIVE_INT, default=0, metavar="UPDATES",
-                   help="also keep the agent every UPDATES updates under DIR/snapshots/ (0: never)")
-
-
-def _adversary_training_arguments(p) -> None:
-    from .adversary import AdversaryConfig
-
-    p.add_argument("--steps", type=POSITIVE_INT, help="total samples (default 1,000,000)")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
-    fields = ", ".join(f"{name} ({f.metadata['help']}; default {f.default})"
-                       for name, f in AdversaryConfig.overridable().items())
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
-                   help=f"override one adversary setting (repeatable). Fields: {fields}")
-    p.add_argument("--checkpoint-every", type=POSITIVE_INT, default=10, metavar="UPDATES")
-    p.add_argument("--snapshot-every", type=NONNEGATIVE_INT, default=0, metavar="UPDATES",
-                   help="also keep the adversary every UPDATES updates under DIR/snapshots/ (0: never)")
+                   help=f"also keep the {model} every UPDATES updates under DIR/snapshots/ (0: never)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -599,7 +589,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the agent attacked: normal, normal-noise, hybrid, authors-hybrid or any --agent spec")
     p.add_argument("--eps-p", type=NONNEGATIVE, default=0.2, help="position budget (default 0.2)")
     p.add_argument("--eps-xi", type=NONNEGATIVE, default=0.0, help="heading budget (default 0)")
-    _adversary_training_arguments(p)
+    from .adversary import AdversaryConfig
+
+    _training_arguments(p, None, AdversaryConfig, model="adversary", steps_help="total samples (default 1,000,000)")
     p.set_defaults(func=cmd_train_adversary)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")

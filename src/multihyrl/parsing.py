@@ -62,6 +62,13 @@ NONNEGATIVE = arg_type("a number >= 0", minimum=0.0)
 FRACTION = arg_type("a number in [0, 1]", minimum=0.0, maximum=1.0)
 
 
+def hyperparameter(default, help: str):
+    """A config field with its documentation, shown by `--help` and settable by `--set`."""
+    import dataclasses
+
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
 def with_overrides(config, assignments: list[str], fields: dict):
     """A frozen config dataclass with `--set FIELD=VALUE` assignments applied in order, each value
     checked against its field's type (`fields`: name -> dataclasses.Field, the overridable ones)."""

@@ -30,12 +30,8 @@ import optax
 from .. import env as E
 from .. import layouts
 from ..config import PAPER, EnvConfig, config_from_dict
+from ..parsing import hyperparameter as _hp
 from .networks import NetworkConfig, Params, actor_critic_batch_last, gaussian_entropy, gaussian_log_prob, init_params
-
-
-def _hp(default, help: str):
-    """A hyper-parameter field with its documentation (shown by `multihyrl train --help`)."""
-    return field(default=default, metadata={"help": help})
 
 
 @dataclass(frozen=True)
