@@ -61,3 +61,15 @@ def test_wrap_angle_range():
     w = np.asarray(wrap_angle(x))
     assert np.all(w >= -np.pi) and np.all(w < np.pi)
     np.testing.assert_allclose(np.cos(w), np.cos(x), atol=1e-5)
+
+
+def test_min_turn_speed_freezes_the_heading_only_below_it():
+    import jax.numpy as jnp
+
+    from multihyrl.env.dynamics import integrate
+
+    slow, fast = jnp.array([0.03, 1.0]), jnp.array([0.5, 1.0])
+    p, th = integrate(jnp.zeros(2), 0.0, slow, 0.05, min_turn_speed=0.05)
+    assert float(th) == 0.0 and abs(float(p[0]) - 0.03 * 0.05) < 1e-7 and float(p[1]) == 0.0
+    assert float(integrate(jnp.zeros(2), 0.0, fast, 0.05, min_turn_speed=0.05)[1]) < -0.04  # turns above it
+    assert float(integrate(jnp.zeros(2), 0.0, slow, 0.05)[1]) < -0.04  # default: eq. 4, turns at any speed

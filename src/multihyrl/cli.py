@@ -485,6 +485,21 @@ def cmd_sets_show(args) -> None:
     print(f"wrote {plot_sets(load(args.sets), layout, _setpoint(args, layout), args.out)}")
 
 
+def cmd_reproduce(args) -> None:
+    from .reproduce import load_config, reproduce
+
+    cfg = load_config(args.config, quick=args.quick, seed=args.seed)
+    if args.show_config:
+        print(json.dumps(cfg.to_json(), indent=1))
+        return
+    log = (lambda msg: print(msg, file=sys.stderr, flush=True))
+    result = reproduce(args.out, cfg, start_from=args.start_from, until=args.until, progress=not args.no_progress,
+                       log=log)
+    ran = [name for name, r in result["stages"].items() if r["ran"]]
+    print(f"{len(ran)} stage(s) ran ({', '.join(ran) or 'none: all cached'}) in {result['seconds']:.1f} s; "
+          f"wrote {result['report']} and {result['provenance']}")
+
+
 # --------------------------------------------------------------------------------- parser
 def _options() -> dict[str, argparse.ArgumentParser]:
     """Options shared by several commands, each declared once (argparse parent parsers)."""
@@ -593,6 +608,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     _training_arguments(p, None, AdversaryConfig, model="adversary", steps_help="total samples (default 1,000,000)")
     p.set_defaults(func=cmd_train_adversary)
+
+    from .reproduce import STAGE_NAMES
+
+    p = sub.add_parser("reproduce", help="MultiHyRL from nothing: every stage cached and resumable, then a report",
+                       parents=[o["progress"]])
+    p.add_argument("--out", default="runs/reproduce", metavar="DIR", help="default runs/reproduce")
+    p.add_argument("--seed", type=NONNEGATIVE_INT, default=None,
+                   help="base seed (default: the config's, 0): normal agent, Algorithm 1 and pi_0; pi_1 uses seed + 1")
+    p.add_argument("--config", metavar="FILE", help="TOML or JSON of ReproduceConfig fields (see --show-config)")
+    p.add_argument("--quick", action="store_true", help="tiny budgets end to end (a smoke test, minutes)")
+    p.add_argument("--from", dest="start_from", choices=STAGE_NAMES, metavar="STAGE",
+                   help=f"rerun this stage and everything after it ({', '.join(STAGE_NAMES)})")
+    p.add_argument("--until", choices=STAGE_NAMES, metavar="STAGE", help="stop after this stage")
+    p.add_argument("--show-config", action="store_true", help="print the resolved configuration as JSON and stop")
+    p.set_defaults(func=cmd_reproduce)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")
     csub = check.add_subparsers(dest="check_command", required=True, metavar="AGENT")

@@ -76,6 +76,9 @@ class EnvConfig:
     # the vehicle pays the barrier. Evaluation sets both to True.
     terminate_on_collision: bool = False
     terminate_on_out_of_bounds: bool = False
+    # Training dynamics only: the heading is frozen while |u_v| <= min_turn_speed (the authors'
+    # training env uses 0.05; docs/METHOD.md §12.2). 0 is eq. 4; evaluation always uses eq. 4.
+    min_turn_speed: float = 0.0
 
     @property
     def half_width(self) -> float:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from . import layouts, report
 from .artifacts import ROOT, agent_path, load_policy
+from .config import EVAL, EnvConfig
 from .errors import MultiHyRLError
 from .sim import PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate, plot_evaluations
 from .sim.evaluate import switch_counts
@@ -73,18 +74,18 @@ def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
 
 def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "paper", seed: int = 0,
              out: str | Path, stem: str, record: bool = True, title: str | None = None,
-             progress: bool = True, attacks: tuple[str, ...] = ()) -> dict:
+             progress: bool = True, attacks: tuple[str, ...] = (), env: EnvConfig = EVAL) -> dict:
     """Every agent x layout x noise setting; figure, tables and JSON under `out`. `attacks`
     (`--attack KIND[:EPS_P,EPS_XI]` specs, `sim.attacks.parse_attack`) replace the square-wave
-    settings `noise` when given. The progress bar counts (layout, agent) evaluations; the first
-    of each compiles."""
+    settings `noise` when given; `env` is the simulation's environment (`SimConfig.env`). The
+    progress bar counts (layout, agent) evaluations; the first of each compiles."""
     from tqdm import tqdm
 
     from .sim.attacks import parse_attack
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = SimConfig(record_trajectory=record)
+    cfg = SimConfig(record_trajectory=record, env=env)
     specs = tuple(attacks)
     evaluations = []
     start = time.perf_counter()
@@ -102,7 +103,7 @@ def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "p
     seconds = time.perf_counter() - start
     rows = summary_rows(evaluations)
     csv_path, md_path = report.write_tables(rows, out, stem)
-    fig = plot_evaluations(evaluations, out / f"{stem}.png",
+    fig = None if not record else plot_evaluations(evaluations, out / f"{stem}.png",
                            titles=[f"{ev.agent}, {ev.layout.name}" for ev in evaluations for _ in ev.attacks],
                            title=title)
     doc = {"experiment": stem, "agents": agents, "layouts": layout_names,
@@ -111,9 +112,8 @@ def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "p
            "episodes": sum(ev.n_starts * len(ev.attacks) for ev in evaluations), "summary": rows,
            "results": [ev.to_json() for ev in evaluations]}
     report.write_json(doc, out / f"{stem}.json")
-    return {"figure": str(fig), "table": str(md_path), "csv": str(csv_path), "json": str(out / f"{stem}.json"),
-            "seconds": seconds,
-            "episodes": doc["episodes"], "rows": rows}
+    return {"figure": str(fig) if fig else None, "table": str(md_path), "csv": str(csv_path),
+            "json": str(out / f"{stem}.json"), "seconds": seconds, "episodes": doc["episodes"], "rows": rows}
 
 
 def experiment(default_agents: tuple[str, ...]):
@@ -168,6 +168,48 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     from . import moving
 
     return moving.fig8(out, agents, seed=seed, runs=runs, progress=progress)
+
+
+@experiment(default_agents=("hybrid", "authors-hybrid"))
+def random_layouts(out: str | Path, agents: tuple[str, ...] = ("hybrid", "authors-hybrid"), seed: int = 0,
+                   progress: bool = True, n_layouts: int = 33, first_seed: int = 7001, obstacles=(6, 12),
+                   within: float = 6.0, ics: str = "circle:7:40", env: EnvConfig = EVAL) -> dict:
+    """Beyond the paper: `n_layouts` random (O1)-(O3) layouts with `obstacles` (min, max) obstacles
+    (cycled), centres within `within` of p*, drawn from seeds `first_seed`, ... (a seed whose draw
+    does not fit is skipped), under the paper's four noise settings from circle starts. The
+    layouts are written under `out/layouts/`; no trajectories are kept."""
+    from .errors import LayoutError
+
+    out = Path(out)
+    lo, hi = obstacles
+    if not 1 <= lo <= hi:
+        raise MultiHyRLError(f"obstacles must be 1 <= min <= max, got {obstacles}")
+    paths, seed_ = [], first_seed - 1
+    for i in range(n_layouts):
+        while True:
+            seed_ += 1
+            try:
+                layout = layouts.random_layout(seed_, lo + i % (hi - lo + 1), extent=within, within=within,
+                                               max_tries=20_000)
+                break
+            except LayoutError:
+                continue
+        paths.append(str(report.write_json({**layout.to_dict(), "name": f"random-{seed_}"},
+                                           out / "layouts" / f"random-{seed_}.json")))
+    result = run_grid(list(agents), paths, PAPER_NOISE, ics=ics, seed=seed, out=out, stem="random_layouts",
+                      record=False, progress=progress, env=env,
+                      title=f"{n_layouts} random layouts, {lo}-{hi} obstacles, the paper's four noise settings")
+    totals = {}
+    for row in result["rows"]:
+        t = totals.setdefault(row["agent"], {"episodes": 0, "failures": 0, "collision": 0, "failures_without_noise": 0})
+        fail = report.failures(row)
+        n = fail + report.successes(row)
+        t["episodes"] += n
+        t["failures"] += fail
+        t["collision"] += row["collision"]
+        t["failures_without_noise"] += fail if row["eps_p"] == 0 and row["eps_xi"] == 0 else 0
+    report.write_json(totals, out / "random_layouts_totals.json")
+    return {**result, "totals": totals}
 
 
 @experiment(default_agents=())

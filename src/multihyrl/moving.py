@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import layouts, report
-from .config import EVAL, PAPER
+from .config import EVAL, PAPER, EnvConfig
 from .sim import SimConfig, SquareWave, evaluate
 from .sim.ics import free
 
@@ -153,9 +153,10 @@ def _table_rows(summary: list[dict]) -> list[dict]:
 
 
 def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: int = 0, runs: int = 200,
-         noise=((0.0, 0.0), (0.2, 0.0)), progress: bool = True, cfg: MovingConfig = MovingConfig()) -> dict:
+         noise=((0.0, 0.0), (0.2, 0.0)), progress: bool = True, cfg: MovingConfig = MovingConfig(),
+         env: EnvConfig = EVAL) -> dict:
     """App. C.1 / Fig. 8: the paper's run (still frames and a GIF) and a batch of `runs` random
-    starts per agent and noise setting."""
+    starts per agent and noise setting; `env` is the simulation's environment."""
     from tqdm import tqdm
 
     from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
@@ -170,7 +171,7 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     # one batch per agent: the paper's start first (drawn, not counted), then the random starts
     starts = np.concatenate([np.array([cfg.fig8_start], np.float32), random_starts(layout, runs, seed, cfg)])
     batch_cfg = SimConfig(horizon=max(cfg.samples, _samples(cfg.fig8_seconds)), stop_at_setpoint=False,
-                          record_trajectory=True)
+                          record_trajectory=True, env=env)
     evaluations = []
     for agent in tqdm(agents, desc="fig8 batch", unit="agent", disable=not progress):
         evaluations.append(evaluate(make_controller(agent), layout, attacks, starts, seed=seed, agent=agent,

@@ -15,12 +15,13 @@ the authors' MultiHyRL, and the ablation without hysteresis.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import layouts, report
+from .config import EVAL, EnvConfig
 from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate
 from .sim.attacks import box_offsets, search_attack
 from .sim.ics import for_layout
@@ -50,6 +51,7 @@ class RobustnessConfig:
     ics: str = "paper"
     seed: int = 0
     budgets_override: tuple[tuple[float, float], ...] = field(default=())
+    env: EnvConfig = EVAL  # the simulation's environment (`SimConfig.env`)
 
     @property
     def budgets(self) -> list[tuple[float, float]]:
@@ -100,7 +102,8 @@ def learned_budget(kind: str) -> tuple[float, float]:
     return float(cfg.eps_p), float(cfg.eps_xi)
 
 
-def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed: int) -> dict[str, np.ndarray]:
+def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed: int,
+               sim: SimConfig = SimConfig()) -> dict[str, np.ndarray]:
     """One batched simulation of an agent under one attack kind at every budget: arrays (budgets, starts).
     A learned adversary runs at its own budget; elsewhere its outcomes read `reached` (it takes no
     part in `worst` there) and no row is written for them."""
@@ -109,7 +112,7 @@ def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed:
         from .adversary import learned_attack
 
         attack = learned_attack(kind.partition(":")[2], layout, schedule)
-        ev = evaluate(controller, layout, [attack], starts, seed=seed, agent=agent, cfg=SimConfig())
+        ev = evaluate(controller, layout, [attack], starts, seed=seed, agent=agent, cfg=sim)
         one = {k: v[0, 0] for k, v in _per_budget(ev, 1, 1).items()}
         own = [j for j, b in enumerate(budgets) if b == (float(attack.eps_p), float(attack.eps_xi))]
         out = {k: np.stack([v if j in own else np.full_like(v, EpisodeOutcome.REACHED if k == "outcome" else
@@ -121,7 +124,7 @@ def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed:
         offsets = [box_offsets(ep, exi) or [(0.0, 0.0, 0.0)] for ep, exi in budgets]
         width = max(len(o) for o in offsets)
         settings = [ConstantBias(*o[i % len(o)]) for o in offsets for i in range(width)]  # padded by repeats
-        ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent)
+        ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=sim)
         arrays = _per_budget(ev, len(budgets), width)
         worst = worst_outcome(arrays["outcome"], axis=1)
         picked = {"outcome": worst}
@@ -133,7 +136,7 @@ def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed:
         settings = [(SquareWave if kind == "square" else UniformNoise)(ep, exi) for ep, exi in budgets]
     else:
         settings = [search_attack(kind, ep, exi, layout, schedule) for ep, exi in budgets]
-    ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=SimConfig())
+    ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=sim)
     return {k: v[:, 0] for k, v in _per_budget(ev, len(budgets), 1).items()}
 
 
@@ -180,7 +183,8 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
         per_attack = {}
         for kind in cfg.attacks:
             bar.set_postfix_str(f"{agent} / {label} / {kind}")
-            per_attack[kind] = run_attack(controller, agent, layout, kind, budgets, starts, cfg.seed)
+            per_attack[kind] = run_attack(controller, agent, layout, kind, budgets, starts, cfg.seed,
+                                              SimConfig(env=cfg.env))
             bar.update()
         stacked = {"outcome": worst_outcome(np.stack([v["outcome"] for v in per_attack.values()]), axis=0),
                    "min_clearance": np.min([v["min_clearance"] for v in per_attack.values()], axis=0)}
@@ -194,7 +198,8 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     seconds = time.perf_counter() - t0
     summary = pooled(rows)
     certified = certify(names, bands=sorted({band_of(a) for a in cfg.agents if band_of(a) > 0}))
-    doc = {"experiment": "robustness", "config": {**cfg.__dict__, "budgets": budgets, "layout_files": names},
+    doc = {"experiment": "robustness", "config": {**cfg.__dict__, "env": asdict(cfg.env), "budgets": budgets,
+                                                  "layout_files": names},
            "seconds": seconds, "certified": certified, "summary": summary, "rows": rows}
     report.write_json(doc, out / "robustness.json")
     (out / "robustness.md").write_text(report.markdown_table(_table(summary)) + "\n")

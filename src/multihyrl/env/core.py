@@ -150,7 +150,7 @@ def transition(state: EnvState, action, params: EnvParams, config: EnvConfig = P
     reached (|p - p*| <= 0.1), collision, out of bounds, horizon. Whether collision and
     leaving the world terminate is the config's mode (training: they do not).
     """
-    position, heading = integrate(state.position, state.heading, action, config.dt)
+    position, heading = integrate(state.position, state.heading, action, config.dt, config.min_turn_speed)
     step = state.step + 1
     t = step * config.dt
     clearance = boundary_distance(params.layout, position, t)

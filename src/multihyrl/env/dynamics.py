@@ -10,7 +10,7 @@ def wrap_angle(angle):
     return jnp.mod(angle + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
-def integrate(position, heading, action, dt):
+def integrate(position, heading, action, dt, min_turn_speed: float = 0.0):
     """Exact solution of eq. 4 over a hold of length dt with the input held constant.
 
     p' = u_v xi, xi' = u_r Rot(-pi/2) xi, i.e. theta' = -u_r (positive u_r turns clockwise).
@@ -19,12 +19,18 @@ def integrate(position, heading, action, dt):
     of length u_v dt when u_r = 0 (the sinc form has no special case and no division by 0).
     The action is clipped to [-1, 1]^2. Batches over leading axes; returns (position, heading)
     with the heading wrapped to [-pi, pi).
+
+    `min_turn_speed` > 0 freezes the heading while |u_v| <= min_turn_speed (the authors'
+    training environment turns only while the vehicle moves; docs/METHOD.md §12.2). The default 0
+    is eq. 4 exactly.
     """
     position = jnp.asarray(position, jnp.float32)
     heading = jnp.asarray(heading, jnp.float32)
     action = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
     u_v, u_r = action[..., 0], action[..., 1]
     turn = -u_r * dt
+    if min_turn_speed > 0:
+        turn = jnp.where(jnp.abs(u_v) > min_turn_speed, turn, 0.0)
     half = 0.5 * turn
     chord = u_v * dt * jnp.sinc(half / jnp.pi)  # jnp.sinc(x) = sin(pi x) / (pi x)
     mid = heading + half

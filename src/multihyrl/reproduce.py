@@ -1,0 +1,507 @@
+"""`multihyrl reproduce`: MultiHyRL from nothing, as a chain of cached, resumable stages.
+
+normal -> check -> critical -> partition -> pi0, pi1 -> experiments -> report (docs/METHOD.md §17).
+
+Every stage writes into its own folder `DIR/<stage>/` and finishes with `DIR/<stage>/stage.json`:
+the stage's *key* (the SHA-256 of its configuration, the hashes of its inputs' outputs and the
+package version) and the SHA-256 of every file it wrote. A rerun skips a stage whose key is
+unchanged and whose files still hash as recorded; a changed setting reruns that stage and
+everything downstream (their input hashes change). A stage killed in the middle (SIGKILL
+included) leaves `DIR/<stage>/running.json` with its key: a rerun with the same key resumes
+the training stages from their last checkpoint (`learning.train.drive`, which is exact) and
+restarts the others (they are deterministic); a rerun with another key wipes the folder first.
+
+One `ReproduceConfig` holds every stage's settings, the environment's constants included
+(`env`: the obstacle radius, the image size, the reward weights ...), and is read from a TOML
+or JSON file of its fields (`load_config`). Seeds: the normal agent, Algorithm 1 and pi_0 use
+`seed`, pi_1 uses `seed + 1`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import __version__
+from .config import PAPER, EnvConfig, config_from_dict
+from .errors import MultiHyRLError
+from .hybrid.critical import CriticalConfig
+from .hybrid.partition import PartitionConfig
+from .learning.ppo import PPOConfig
+
+FORMAT = "multihyrl-reproduce/1"
+
+
+@dataclass(frozen=True)
+class HybridTraining:
+    """How one pi_q is trained (Sec. 4.4, docs/METHOD.md §12): PPO from a fresh init on the
+    canonical setting restricted to M^ext_q; the final weights are kept (no selection)."""
+
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    set_barrier: str = "inside"  # `hybrid.policies.SET_BARRIERS`
+    critical_start_fraction: float = 0.0
+
+
+@dataclass(frozen=True)
+class RandomLayoutsConfig:
+    """Fresh random (O1)-(O3) layouts (`experiments.random_layouts`), none used for any choice."""
+
+    n_layouts: int = 33
+    first_seed: int = 7001
+    min_obstacles: int = 6
+    max_obstacles: int = 12
+    within: float = 6.0
+    ics: str = "circle:7:40"
+
+
+@dataclass(frozen=True)
+class ExperimentsConfig:
+    """What the experiment stages run; `compare` are shipped agents evaluated beside the
+    pipeline's MultiHyRL (only meaningful with the paper's environment)."""
+
+    fig3: bool = True
+    fig6_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    fig9: bool = True
+    fig8_runs: int = 200
+    fig8_gif_fps: float = 5.0
+    random_layouts: RandomLayoutsConfig = field(default_factory=RandomLayoutsConfig)
+    robustness_layouts: tuple[str, ...] = ("paper-8",)
+    robustness_attacks: tuple[str, ...] = ("square", "action", "lookahead", "switch")
+    robustness_budgets: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.1, 0.0), (0.2, 0.0))
+    robustness_ics: str = "circle:7:20"
+    compare: tuple[str, ...] = ("hybrid", "authors-hybrid")
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """Every setting of `multihyrl reproduce`. `env` is the environment of every stage (its
+    `n_res` also sets the networks' input, its `obstacle_radius` the canonical obstacle and the
+    partition); the PPO configs' own `env` / `layout` / `network.n_res` are overwritten from it."""
+
+    seed: int = 0
+    env: EnvConfig = PAPER
+    checkpoint_every: int = 10  # PPO updates between a training stage's checkpoints
+    normal: PPOConfig = field(default_factory=PPOConfig)
+    check_episodes: int = 300
+    critical: CriticalConfig = field(default_factory=CriticalConfig)
+    partition: PartitionConfig = field(default_factory=PartitionConfig)
+    pi0: HybridTraining = field(default_factory=HybridTraining)
+    pi1: HybridTraining = field(default_factory=HybridTraining)
+    experiments: ExperimentsConfig = field(default_factory=ExperimentsConfig)
+
+    def to_json(self) -> dict:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+def _tiny_ppo() -> PPOConfig:
+    return PPOConfig(n_envs=4, n_steps=128, minibatch_size=128, n_epochs=2, total_steps=2 * 4 * 128)
+
+
+QUICK = ReproduceConfig(
+    checkpoint_every=1, normal=_tiny_ppo().replace(total_steps=6 * 4 * 128), check_episodes=16,
+    critical=CriticalConfig(grid=6, n_rp=2, horizon_steps=40, n_it=2, n_cp=12),
+    partition=PartitionConfig(grid=80, dilation_angles=24, cache_resolution=0.05),
+    pi0=HybridTraining(ppo=_tiny_ppo()), pi1=HybridTraining(ppo=_tiny_ppo()),
+    experiments=ExperimentsConfig(
+        fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
+        random_layouts=RandomLayoutsConfig(n_layouts=2, ics="circle:7:4"),
+        robustness_attacks=("square",), robustness_budgets=((0.2, 0.0),), robustness_ics="circle:7:4", compare=()))
+"""`--quick`: tiny budgets end to end (a smoke test of the chain, not a result)."""
+
+
+def load_config(path: str | Path | None, quick: bool = False, seed: int | None = None) -> ReproduceConfig:
+    """The configuration: `QUICK` or the defaults, updated by the fields of a TOML or JSON file
+    (nested tables for nested configs; unknown fields are refused), then `seed`."""
+    base = QUICK if quick else ReproduceConfig()
+    if path is not None:
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise MultiHyRLError(f"--config '{path}': {exc.strerror}") from None
+        try:
+            if path.suffix == ".toml":
+                import tomllib
+
+                data = tomllib.loads(text)
+            else:
+                data = json.loads(text)
+            base = config_from_dict(ReproduceConfig, _merge(base.to_json(), data))
+        except (ValueError, TypeError) as exc:
+            raise MultiHyRLError(f"--config '{path}': not a valid reproduce config ({exc})") from None
+    if seed is not None:
+        base = dataclasses.replace(base, seed=seed)
+    return base
+
+
+def _merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+# ----------------------------------------------------------------------------- stages
+@dataclass(frozen=True)
+class Stage:
+    """One step of the chain: `run(ctx)` writes into `ctx.here`; `settings(cfg)` is the part of
+    the configuration it depends on; `inputs` are the stages whose outputs it reads."""
+
+    name: str
+    inputs: tuple[str, ...]
+    settings: Callable[[ReproduceConfig], object]
+    run: Callable[[Context], None]
+    doc: str
+
+
+@dataclass
+class Context:
+    cfg: ReproduceConfig
+    out: Path
+    progress: bool = True
+
+    def dir(self, stage: str) -> Path:
+        return self.out / stage
+
+    @property
+    def canonical(self) -> str:
+        """The training layout: `canonical` at the configured obstacle radius."""
+        if self.cfg.env.obstacle_radius == PAPER.obstacle_radius:
+            return "canonical"
+        from . import layouts
+        from .report import write_json
+
+        path = self.out / "canonical.json"  # rewritten each time: it follows the configuration
+        write_json(layouts.load("canonical").replace(radii=self.cfg.env.obstacle_radius).to_dict(), path)
+        return str(path)
+
+    def ppo(self, cfg: PPOConfig) -> PPOConfig:
+        return cfg.replace(env=self.cfg.env, layout=self.canonical,
+                           network=dataclasses.replace(cfg.network, n_res=self.cfg.env.n_res))
+
+    @property
+    def eval_env(self) -> EnvConfig:
+        return self.cfg.env.replace(terminate_on_collision=True, terminate_on_out_of_bounds=True)
+
+    def agent(self, name: str) -> str:
+        """An `--agent` spec for the pipeline's normal agent or MultiHyRL."""
+        if name == "normal":
+            return str(self.dir("normal") / "agent.npz")
+        if name == "hybrid" or name.startswith("hybrid:"):
+            extra = name.partition(":")[2]
+            return (f"hybrid:pi0={self.dir('pi0') / 'agent.npz'},pi1={self.dir('pi1') / 'agent.npz'},"
+                    f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else ""))
+        raise ValueError(name)
+
+
+def _train(ctx: Context, name: str, cfg: PPOConfig, seed: int, **kwargs) -> None:
+    from .learning.train import run_training
+
+    here = ctx.dir(name)
+    run_training(cfg, seed, here, resume=(here / "checkpoint" / "run.json").exists(), progress=ctx.progress,
+                 checkpoint_every=ctx.cfg.checkpoint_every, name=name, command="multihyrl reproduce", **kwargs)
+
+
+def run_normal(ctx: Context) -> None:
+    """Sec. 3.2: the normal agent, PPO on the canonical setting."""
+    _train(ctx, "normal", ctx.ppo(ctx.cfg.normal), ctx.cfg.seed)
+
+
+def run_check(ctx: Context) -> None:
+    """The normal agent from its training starts, no noise: fraction reaching p*, touching."""
+    from .artifacts import load_policy
+    from .learning.check import canonical_check
+    from .report import write_json
+
+    result = canonical_check(load_policy(ctx.agent("normal")), episodes=ctx.cfg.check_episodes,
+                             seed=ctx.cfg.seed, layout=ctx.canonical, config=ctx.cfg.env)
+    write_json(result, ctx.dir("check") / "check.json")
+
+
+def run_critical(ctx: Context) -> None:
+    """Algorithm 1 on the normal agent."""
+    from .artifacts import load_policy
+    from .hybrid.critical import find_critical_points, save_critical_points
+    from .plots import plot_critical_points
+
+    cfg = ctx.cfg.critical.replace(env=ctx.cfg.env, layout=ctx.canonical)
+    result = find_critical_points(load_policy(ctx.agent("normal")), cfg, seed=ctx.cfg.seed, progress=ctx.progress)
+    path = save_critical_points(result, ctx.dir("critical") / "critical_points.npz", agent=ctx.agent("normal"))
+    plot_critical_points(result, Path(path).with_suffix(".png"))
+
+
+def run_partition(ctx: Context) -> None:
+    """Sec. 4.3: the extended sets M^ext_0, M^ext_1 from the critical points."""
+    from .hybrid import partition
+    from .hybrid.critical import load_critical_points
+    from .hybrid.sets import from_arrays
+
+    critical = load_critical_points(ctx.dir("critical") / "critical_points.npz")
+    cfg = ctx.cfg.partition.replace(obstacle_radius=ctx.cfg.env.obstacle_radius)
+    built = partition.build(critical["critical_points"], cfg, progress=ctx.progress)
+    sets = from_arrays(built["labels"], critical["critical_points"], cfg)
+    sets.save(ctx.dir("partition") / "sets.npz", svm=built["svm"], stats=built["stats"],
+              source_agent=critical.get("agent"), source_agent_sha256=critical.get("agent_sha256"),
+              command="multihyrl reproduce", wall_s=round(built["stats"]["seconds"], 1))
+
+
+def _run_pi(ctx: Context, q: int) -> None:
+    """Sec. 4.4: pi_q from a fresh init on the canonical setting restricted to M^ext_q."""
+    from .hybrid.policies import set_task
+    from .hybrid.sets import load
+
+    training = ctx.cfg.pi0 if q == 0 else ctx.cfg.pi1
+    cfg = ctx.ppo(training.ppo)
+    task = set_task(load(ctx.dir("partition") / "sets.npz"), q, cfg.env, layout=ctx.canonical,
+                    critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier)
+    _train(ctx, f"pi{q}", cfg, ctx.cfg.seed + q, task=task,
+           extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
+                       "critical_start_fraction": training.critical_start_fraction})
+
+
+def _grid(ctx: Context, stage: str, agents: list[str], layout_names: list[str], noise, seed: int, stem: str,
+          ics: str = "paper", record: bool = True) -> dict:
+    from .experiments import run_grid
+
+    return run_grid(agents, layout_names, noise, seed=seed, ics=ics, out=ctx.dir(stage), stem=stem,
+                    progress=ctx.progress, record=record, env=ctx.eval_env)
+
+
+def _compare(ctx: Context) -> list[str]:
+    return list(ctx.cfg.experiments.compare) if ctx.cfg.env == PAPER else []
+
+
+def run_fig3(ctx: Context) -> None:
+    """Fig. 3: the normal agent on paper-4 without noise and with eps_p = 0.2."""
+    _grid(ctx, "fig3", [ctx.agent("normal")], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], ctx.cfg.seed, "fig3")
+
+
+def run_fig6(ctx: Context) -> None:
+    """Fig. 6 at every supervisor seed of `fig6_seeds`: the normal agent, the pipeline's MultiHyRL
+    and the `compare` agents under the paper's four noise settings."""
+    from .sim import PAPER_NOISE
+
+    for seed in ctx.cfg.experiments.fig6_seeds:
+        _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *_compare(ctx)], ["paper-8", "paper-10"],
+              PAPER_NOISE, seed, f"fig6-seed{seed}", record=seed == ctx.cfg.experiments.fig6_seeds[0])
+
+
+def run_fig9(ctx: Context) -> None:
+    """App. C.2 / Fig. 9: radii 0.4-0.9 with sets built for the canonical radius."""
+    from .sim import PAPER_NOISE
+
+    _grid(ctx, "fig9", [ctx.agent("normal"), ctx.agent("hybrid")], ["radii-varied"], PAPER_NOISE, ctx.cfg.seed,
+          "fig9")
+
+
+def run_fig8(ctx: Context) -> None:
+    """App. C.1 / Fig. 8: moving obstacles with a switching set point."""
+    from . import moving
+
+    x = ctx.cfg.experiments
+    moving.fig8(ctx.dir("fig8"), (ctx.agent("normal"), ctx.agent("hybrid")), seed=ctx.cfg.seed, runs=x.fig8_runs,
+                progress=ctx.progress, env=ctx.eval_env, cfg=moving.MovingConfig(gif_fps=x.fig8_gif_fps))
+
+
+def run_random_layouts(ctx: Context) -> None:
+    """Fresh random layouts under the paper's four noise settings (`experiments.random_layouts`)."""
+    from .experiments import random_layouts
+
+    r = ctx.cfg.experiments.random_layouts
+    random_layouts(ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare(ctx)), seed=ctx.cfg.seed,
+                   progress=ctx.progress, n_layouts=r.n_layouts, first_seed=r.first_seed,
+                   obstacles=(r.min_obstacles, r.max_obstacles), within=r.within, ics=r.ics, env=ctx.eval_env)
+
+
+def run_robustness(ctx: Context) -> None:
+    """Beyond the paper: the pipeline's agents (and the ablation) under the adaptive attacks."""
+    from . import robustness as R
+
+    x = ctx.cfg.experiments
+    agents = (ctx.agent("normal"), ctx.agent("hybrid"), ctx.agent("hybrid:hysteresis=off"), *_compare(ctx))
+    R.run(ctx.dir("robustness"), R.RobustnessConfig(agents=agents, attacks=x.robustness_attacks,
+                                                    layouts=x.robustness_layouts, ics=x.robustness_ics,
+                                                    seed=ctx.cfg.seed, budgets_override=x.robustness_budgets,
+                                                    env=ctx.eval_env), progress=ctx.progress)
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("normal", (), lambda c: (c.seed, c.env, c.normal), run_normal, run_normal.__doc__),
+    Stage("check", ("normal",), lambda c: (c.seed, c.env, c.check_episodes), run_check, run_check.__doc__),
+    Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical), run_critical, run_critical.__doc__),
+    Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition), run_partition,
+          run_partition.__doc__),
+    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0), lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__),
+    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1), lambda ctx: _run_pi(ctx, 1), _run_pi.__doc__),
+    Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
+    Stage("fig6", ("normal", "partition", "pi0", "pi1"),
+          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c)), run_fig6, run_fig6.__doc__),
+    Stage("fig9", ("normal", "partition", "pi0", "pi1"), lambda c: (c.seed, c.env, c.experiments.fig9), run_fig9,
+          run_fig9.__doc__),
+    Stage("fig8", ("normal", "partition", "pi0", "pi1"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
+                                                          c.experiments.fig8_gif_fps),
+          run_fig8, run_fig8.__doc__),
+    Stage("random_layouts", ("partition", "pi0", "pi1"),
+          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c)), run_random_layouts,
+          run_random_layouts.__doc__),
+    Stage("robustness", ("normal", "partition", "pi0", "pi1"),
+          lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
+                     c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c)),
+          run_robustness, run_robustness.__doc__),
+)
+STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
+    return cfg.experiments.compare if cfg.env == PAPER else ()
+
+
+def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:
+    x = cfg.experiments
+    return {"fig3": x.fig3, "fig9": x.fig9, "fig8": x.fig8_runs > 0, "fig6": bool(x.fig6_seeds),
+            "random_layouts": x.random_layouts.n_layouts > 0}.get(stage.name, True)
+
+
+# ----------------------------------------------------------------------------- cache
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+_NOT_OUTPUTS = ("stage.json", "running.json")
+
+
+def output_hashes(here: Path) -> dict[str, str]:
+    """SHA-256 of every file a stage wrote, checkpoints excluded (they are how it got there)."""
+    files = sorted(p for p in here.rglob("*") if p.is_file() and p.name not in _NOT_OUTPUTS
+                   and "checkpoint" not in p.relative_to(here).parts)
+    return {str(p.relative_to(here)): file_sha256(p) for p in files}
+
+
+def _jsonable(obj):
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    if isinstance(obj, (tuple, list)):
+        return [_jsonable(o) for o in obj]
+    return obj
+
+
+def stage_key(stage: Stage, cfg: ReproduceConfig, input_digests: dict[str, str]) -> str:
+    """What a stage's result depends on: its settings, its inputs' outputs, the package version."""
+    body = {"stage": stage.name, "settings": _jsonable(stage.settings(cfg)), "inputs": input_digests,
+            "version": __version__}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def outputs_digest(record: dict) -> str:
+    return hashlib.sha256(json.dumps(record["outputs"], sort_keys=True).encode()).hexdigest()
+
+
+def cached_record(here: Path, key: str) -> dict | None:
+    """The stage's `stage.json` if it was made with `key` and its files are unchanged."""
+    path = here / "stage.json"
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except ValueError:
+        return None
+    if record.get("key") != key or output_hashes(here) != record.get("outputs"):
+        return None
+    return record
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False) -> tuple[dict, bool]:
+    """Run `stage` unless cached; returns (its record, whether it ran)."""
+    here = ctx.dir(stage.name)
+    if not force and (record := cached_record(here, key)) is not None:
+        return record, False
+    running = here / "running.json"
+    same_run = running.exists() and json.loads(running.read_text() or "{}").get("key") == key and not force
+    if here.exists() and not same_run:
+        shutil.rmtree(here)
+    here.mkdir(parents=True, exist_ok=True)
+    _write_json(running, {"key": key, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    t0 = time.perf_counter()
+    stage.run(ctx)
+    record = {"stage": stage.name, "key": key, "seconds": round(time.perf_counter() - t0, 1),
+              "resumed": same_run, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "outputs": output_hashes(here)}
+    _write_json(here / "stage.json", record)
+    running.unlink()
+    return record, True
+
+
+def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None = None, until: str | None = None,
+              progress: bool = True, log=print) -> dict:
+    """Run every stage in order (cached; `start_from` reruns a stage and what follows it, `until`
+    stops after a stage), then write `report.md` and `provenance.json` under `out`."""
+    for option, name in (("--from", start_from), ("--until", until)):
+        if name is not None and name not in STAGE_NAMES:
+            raise MultiHyRLError(f"{option}: no stage '{name}' (stages: {', '.join(STAGE_NAMES)})")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(out / "config.json", cfg.to_json())
+    ctx = Context(cfg, out, progress)
+    digests: dict[str, str] = {}
+    records: dict[str, dict] = {}
+    forced: set[str] = set()
+    t0 = time.perf_counter()
+    for stage in STAGES:
+        if not _enabled(stage, cfg):
+            continue
+        force = stage.name == start_from or any(i in forced for i in stage.inputs)
+        key = stage_key(stage, cfg, {i: digests[i] for i in stage.inputs})
+        log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
+        record, ran = run_stage(stage, ctx, key, force)
+        if ran and force:
+            forced.add(stage.name)
+        log(f"[reproduce] {stage.name}: " + (f"done in {record['seconds']:.1f} s" if ran else "cached"))
+        records[stage.name] = {**record, "ran": ran}
+        digests[stage.name] = outputs_digest(record)
+        if stage.name == until:
+            break
+    seconds = time.perf_counter() - t0
+    provenance = write_provenance(out, cfg, records, seconds)
+    from .reproduce_report import write_report
+
+    report = write_report(out, cfg, records)
+    log(f"[reproduce] wrote {report} and {provenance} ({seconds:.1f} s)")
+    return {"report": str(report), "provenance": str(provenance), "seconds": seconds, "stages": records}
+
+
+def write_provenance(out: Path, cfg: ReproduceConfig, records: dict[str, dict], seconds: float) -> Path:
+    """`provenance.json`: commit, configuration, per-stage keys, inputs, outputs and times, machine."""
+    import jax
+
+    from .learning.checkpoint import git_commit
+
+    by_name = {s.name: s for s in STAGES}
+    doc = {"format": FORMAT, "version": __version__, "git_commit": git_commit(), "config": cfg.to_json(),
+           "command": " ".join(["multihyrl", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("multihyrl") else "",
+           "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                       "cpus": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]},
+           "seconds": round(seconds, 1),
+           "stages": {name: {"inputs": {i: outputs_digest(records[i]) for i in by_name[name].inputs},
+                             **{k: r[k] for k in ("key", "seconds", "ran", "resumed", "finished", "outputs")}}
+                      for name, r in records.items()}}
+    path = out / "provenance.json"
+    _write_json(path, doc)
+    return path

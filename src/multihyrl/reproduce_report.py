@@ -1,0 +1,109 @@
+"""`DIR/report.md` of `multihyrl reproduce`: every stage's figure and table, the paper's claims
+beside the numbers, and the wall time per stage (docs/METHOD.md §17)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from . import report
+
+PAPER_CLAIMS = {
+    "check": "the normal agent reaches p* from the training starts (Sec. 3.2)",
+    "fig3": "no noise: every start reaches p*; eps_p = 0.2: chattering, stuck in front of an obstacle (Fig. 3)",
+    "fig6": "MultiHyRL reaches p* from every start under every setting; the normal agent: a select few stuck "
+            "without noise, many with noise (Fig. 6)",
+    "fig9": "MultiHyRL reaches p* for radii 0.4-0.9 with the sets of radius 0.5 (App. C.2)",
+    "fig8": "MultiHyRL tracks the switching set point past moving obstacles under noise (App. C.1)",
+    "random_layouts": "not in the paper (layouts nobody tuned on)",
+    "robustness": "not in the paper (adaptive attacks, docs/METHOD.md §15)",
+}
+
+
+def _read(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _image(out: Path, path: Path, alt: str) -> str:
+    return f"![{alt}]({path.relative_to(out)})" if path.exists() else f"({alt}: no figure)"
+
+
+def _agent_label(agent: str, out: Path) -> str:
+    """`normal` / `hybrid` for the pipeline's own agents, the name for shipped ones."""
+    if agent.startswith("hybrid:pi0=" + str(out)):
+        rest = agent.split("sets=", 1)[1].partition(",")[2]
+        return "hybrid (this run)" + (f" {rest}" if rest else "")
+    if agent.startswith(str(out)):
+        return "normal (this run)"
+    return f"{agent} (shipped)"
+
+
+def failure_rows(summary: list[dict], out: Path, by_layout: bool = True, **extra) -> list[dict]:
+    """Failures per agent (and layout) over a grid's settings."""
+    rows: dict[tuple, dict] = {}
+    every = f"all {len({x['layout'] for x in summary})}"
+    for r in summary:
+        key = (_agent_label(r["agent"], out), r["layout"] if by_layout else every)
+        row = rows.setdefault(key, {**extra, "agent": key[0], "layout": key[1], "episodes": 0, "failures": 0,
+                                    "collision": 0, "failures_without_noise": 0})
+        f = report.failures(r)
+        row["episodes"] += f + report.successes(r)
+        row["failures"] += f
+        row["collision"] += r["collision"]
+        row["failures_without_noise"] += f if r["eps_p"] == 0 and r["eps_xi"] == 0 else 0
+    return list(rows.values())
+
+
+def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = True) -> list[str]:
+    lines = []
+    rows = []
+    for stem in stems:
+        doc = _read(out / stage / f"{stem}.json")
+        if doc is None:
+            continue
+        rows += failure_rows(doc["summary"], out, by_layout, **({"seed": doc["seed"]} if len(stems) > 1 else {}))
+    if rows:
+        lines += [report.markdown_table(rows), ""]
+    for stem in stems[:1]:
+        lines += [_image(out, out / stage / f"{stem}.png", f"{stage} ({stem})") if by_layout else "", "",
+                  f"Every outcome class per setting: [{stem}.md]({stage}/{stem}.md).", ""]
+    return lines
+
+
+def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
+    """Write `out/report.md` from the stages' files."""
+    lines = ["# multihyrl reproduce", "",
+             f"Seed {cfg.seed}; configuration in [config.json](config.json), provenance (commit, hashes, machine) in "
+             "[provenance.json](provenance.json).", "", "## Stages", ""]
+    stage_rows = [{"stage": name, "seconds": r["seconds"], "this run": "ran" if r["ran"] else "cached",
+                   "resumed": r.get("resumed", False), "key": r["key"][:12]} for name, r in records.items()]
+    lines += [report.markdown_table(stage_rows),
+              "", f"Total wall time of the stages: {sum(r['seconds'] for r in records.values()):.1f} s "
+              "(a cached stage shows the time it took when it ran).", ""]
+    sections = {
+        "normal": lambda: [_image(out, out / "normal" / "curve.png", "normal agent's training curve"), ""],
+        "check": lambda: [f"`{json.dumps(_read(out / 'check' / 'check.json'))}`", ""],
+        "critical": lambda: [_image(out, out / "critical" / "critical_points.png", "critical points"), ""],
+        "partition": lambda: [f"`{json.dumps((_read(out / 'partition' / 'sets.json') or {}).get('stats'))}`", ""],
+        "pi0": lambda: [_image(out, out / "pi0" / "curve.png", "pi_0's training curve"), ""],
+        "pi1": lambda: [_image(out, out / "pi1" / "curve.png", "pi_1's training curve"), ""],
+        "fig3": lambda: _grid_section(out, "fig3", ["fig3"]),
+        "fig6": lambda: _grid_section(out, "fig6", [f"fig6-seed{s}" for s in cfg.experiments.fig6_seeds]),
+        "fig9": lambda: _grid_section(out, "fig9", ["fig9"]),
+        "fig8": lambda: [_image(out, out / "fig8" / "fig8.png", "Fig. 8"), "",
+                         "Tables: [fig8.md](fig8/fig8.md).", ""],
+        "random_layouts": lambda: _grid_section(out, "random_layouts", ["random_layouts"], by_layout=False),
+        "robustness": lambda: [_image(out, out / "robustness" / "robustness.png", "robustness"), "",
+                               "Tables: [robustness.md](robustness/robustness.md).", ""],
+    }
+    for name in records:
+        lines += [f"## {name}", ""]
+        if name in PAPER_CLAIMS:
+            lines += [f"Paper: {PAPER_CLAIMS[name]}.", ""]
+        lines += sections[name]()
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path

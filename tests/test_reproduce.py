@@ -1,0 +1,135 @@
+"""`multihyrl reproduce` (docs/METHOD.md §17): the chain at `--quick` budgets, its cache, its
+provenance, and a stage killed with SIGKILL resuming to the same result."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from multihyrl import reproduce as R
+from multihyrl.cli import main
+from multihyrl.errors import MultiHyRLError
+
+
+def _quiet(_msg):
+    pass
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def _ran(result):
+    return [name for name, r in result["stages"].items() if r["ran"]]
+
+
+def test_quick_run_writes_every_stage_with_its_key_and_hashes(quick):
+    prov = json.loads((quick / "provenance.json").read_text())
+    assert set(prov["stages"]) == set(R.STAGE_NAMES)
+    assert prov["config"] == R.QUICK.to_json()
+    assert prov["format"] == R.FORMAT and prov["machine"]["cpus"] >= 1
+    for name, stage in prov["stages"].items():
+        record = json.loads((quick / name / "stage.json").read_text())
+        assert record["key"] == stage["key"]
+        assert record["outputs"] == R.output_hashes(quick / name) and record["outputs"]
+        assert not (quick / name / "running.json").exists()
+    # a stage's recorded inputs are its upstream stages' output digests
+    partition = json.loads((quick / "partition" / "stage.json").read_text())
+    assert prov["stages"]["pi0"]["inputs"] == {"partition": R.outputs_digest(partition)}
+    report = (quick / "report.md").read_text()
+    for name in R.STAGE_NAMES:
+        assert f"## {name}" in report
+
+
+def test_quick_run_artefacts_load_and_record_what_made_them(quick):
+    from multihyrl.artifacts import load_policy
+    from multihyrl.experiments import make_controller
+    from multihyrl.hybrid.critical import load_critical_points
+    from multihyrl.hybrid.sets import load
+    from multihyrl.learning.checkpoint import read_sidecar
+
+    ctx = R.Context(R.QUICK, quick)
+    for name, seed in (("normal", 0), ("pi0", 0), ("pi1", 1)):
+        load_policy(quick / name / "agent.npz")
+        meta = read_sidecar(quick / name / "agent.npz")
+        assert meta["seed"] == seed and meta["command"] == "multihyrl reproduce"
+        assert meta["ppo_config"]["env"] == dataclasses.asdict(R.QUICK.env)
+    assert len(load_critical_points(quick / "critical" / "critical_points.npz")["critical_points"]) > 0
+    load(quick / "partition" / "sets.npz")
+    assert make_controller(ctx.agent("hybrid")).name.startswith("hybrid:pi0=")
+    for stem in ("fig3/fig3", "fig6/fig6-seed0", "fig9/fig9", "random_layouts/random_layouts"):
+        assert json.loads((quick / f"{stem}.json").read_text())["episodes"] > 0
+
+
+def test_rerun_is_cached_and_a_changed_setting_reruns_only_what_depends_on_it(quick):
+    t0 = time.perf_counter()
+    result = R.reproduce(quick, R.QUICK, progress=False, log=_quiet)
+    assert _ran(result) == [] and time.perf_counter() - t0 < 60
+    result = R.reproduce(quick, dataclasses.replace(R.QUICK, check_episodes=8), progress=False, log=_quiet)
+    assert _ran(result) == ["check"]
+    # an edited output is not trusted: that stage runs again (here back to the fixture's settings)
+    (quick / "check" / "check.json").write_text("{}")
+    result = R.reproduce(quick, R.QUICK, progress=False, log=_quiet)
+    assert _ran(result) == ["check"] and json.loads((quick / "check" / "check.json").read_text())["episodes"] == 16
+    result = R.reproduce(quick, R.QUICK, start_from="check", until="check", progress=False, log=_quiet)
+    assert _ran(result) == ["check"] and list(result["stages"]) == ["normal", "check"]
+
+
+def test_stage_keys_follow_settings_and_inputs():
+    stage = {s.name: s for s in R.STAGES}
+    base = R.stage_key(stage["pi0"], R.QUICK, {"partition": "a"})
+    assert base == R.stage_key(stage["pi0"], R.QUICK, {"partition": "a"})
+    assert base != R.stage_key(stage["pi0"], R.QUICK, {"partition": "b"})
+    other = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(R.QUICK.pi0, set_barrier="outside"))
+    assert base != R.stage_key(stage["pi0"], other, {"partition": "a"})
+    assert R.stage_key(stage["pi1"], R.QUICK, {"partition": "a"}) == R.stage_key(stage["pi1"], other,
+                                                                                  {"partition": "a"})
+    env = dataclasses.replace(R.QUICK, env=R.QUICK.env.replace(obstacle_radius=0.6))
+    assert R.stage_key(stage["partition"], R.QUICK, {}) != R.stage_key(stage["partition"], env, {})
+    # checkpointing does not change a result, so it is not part of any key
+    assert base == R.stage_key(stage["pi0"], dataclasses.replace(R.QUICK, checkpoint_every=7), {"partition": "a"})
+
+
+def test_config_file_toml_and_json(tmp_path):
+    toml = tmp_path / "c.toml"
+    toml.write_text('seed = 3\n[env]\nn_res = 32\n[pi1]\nset_barrier = "outside"\n[pi1.ppo]\nn_epochs = 4\n')
+    cfg = R.load_config(toml, quick=True)
+    assert (cfg.seed, cfg.env.n_res, cfg.pi1.set_barrier, cfg.pi1.ppo.n_epochs) == (3, 32, "outside", 4)
+    assert cfg.pi1.ppo.n_steps == R.QUICK.pi1.ppo.n_steps  # untouched fields keep the base's
+    assert R.load_config(toml, seed=5).seed == 5
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"env": {"n_pixels": 3}}))
+    with pytest.raises(MultiHyRLError, match="n_pixels"):
+        R.load_config(bad)
+    with pytest.raises(MultiHyRLError, match="no stage"):
+        R.reproduce(tmp_path / "x", R.QUICK, until="nope", log=_quiet)
+
+
+def test_training_stage_killed_with_sigkill_resumes_to_the_same_agent(quick, tmp_path):
+    from multihyrl.learning.checkpoint import read_sidecar
+
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "multihyrl.cli", "reproduce", "--quick", "--until", "normal", "--out", str(killed),
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run_json = killed / "normal" / "checkpoint" / "run.json"  # written after the first of 6 updates
+    deadline = time.time() + 300
+    while not run_json.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (killed / "normal" / "running.json").exists() and not (killed / "normal" / "stage.json").exists()
+    resumed = R.reproduce(killed, R.QUICK, until="normal", progress=False, log=_quiet)["stages"]["normal"]
+    assert resumed["ran"] and resumed["resumed"]
+    # the same agent as the uninterrupted run of the fixture
+    sha = [read_sidecar(d / "normal" / "agent.npz")["params_sha256"] for d in (killed, quick)]
+    assert sha[0] == sha[1]
+    assert resumed["key"] == json.loads((quick / "normal" / "stage.json").read_text())["key"]
