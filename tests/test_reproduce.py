@@ -133,3 +133,18 @@ def test_training_stage_killed_with_sigkill_resumes_to_the_same_agent(quick, tmp
     sha = [read_sidecar(d / "normal" / "agent.npz")["params_sha256"] for d in (killed, quick)]
     assert sha[0] == sha[1]
     assert resumed["key"] == json.loads((quick / "normal" / "stage.json").read_text())["key"]
+
+
+def test_failure_rows_pool_settings_per_group():
+    from multihyrl import report
+    from multihyrl.types import COUNTED
+
+    zero = {o.label: 0 for o in COUNTED}
+    rows = [{**zero, "agent": "a", "layout": "x", "eps_p": 0.0, "eps_xi": 0.0, "reached": 9, "stuck": 1},
+            {**zero, "agent": "a", "layout": "x", "eps_p": 0.2, "eps_xi": 0.0, "reached": 7, "collision": 3},
+            {**zero, "agent": "a", "layout": "y", "eps_p": 0.2, "eps_xi": 0.0, "settled": 10}]
+    by_layout = report.failure_rows(rows)
+    assert by_layout[0] == {"agent": "a", "layout": "x", "episodes": 20, "failures": 4, "collision": 3,
+                            "failures_without_noise": 1}
+    assert report.failure_rows(rows, ("agent",)) == [{"agent": "a", "episodes": 30, "failures": 4, "collision": 3,
+                                                      "failures_without_noise": 1}]

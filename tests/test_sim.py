@@ -163,3 +163,25 @@ def test_circle_phase_gives_starts_off_the_paper_ones():
     for bad in ("circle:7:100:0.5:1", "circle:7:0", "circle:7:x"):
         with pytest.raises(MultiHyRLError):
             parse(bad, (0.0, 0.0))
+
+
+def test_agent_and_layout_names_do_not_cost_a_compile():
+    """Names are static pytree fields; `evaluate` blanks them, so two agents (or layouts) that
+    differ only in name share one compiled simulation, and the results keep their names."""
+    from dataclasses import replace
+
+    from multihyrl.artifacts import load_policy
+    from multihyrl.sim import PolicyController
+
+    layout = layouts.load("paper-4")
+    policy = load_policy("normal")
+    a = PolicyController(replace(policy, name="first"), name="first")
+    b = PolicyController(replace(policy, name="second"), name="second")
+    cfg = SimConfig(horizon=3)
+    starts = np.array([[-6.0, 0.5, 0.0]], np.float32)
+    ev_a = evaluate(a, layout, [SquareWave(0.1, 0.0)], starts, agent="first", cfg=cfg)
+    size = _simulate_jit._cache_size()
+    ev_b = evaluate(b, layout.replace(name="renamed"), [SquareWave(0.1, 0.0)], starts, agent="second", cfg=cfg)
+    assert _simulate_jit._cache_size() == size
+    assert ev_b.layout.name == "renamed" and ev_a.agent == "first"
+    np.testing.assert_array_equal(ev_a.raw.outcome, ev_b.raw.outcome)

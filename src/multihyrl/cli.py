@@ -386,8 +386,8 @@ def cmd_experiment(args) -> None:
     result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
                  progress=not args.no_progress, **extra)
     print(Path(result["table"]).read_text())
-    print(f"{result['episodes']} episodes in {result['seconds']:.1f} s; wrote {result['figure']}, "
-          f"{result['table']}, {result['csv']}, {result['json']}")
+    wrote = [result[k] for k in ("figure", "table", "csv", "json") if result.get(k)]
+    print(f"{result['episodes']} episodes in {result['seconds']:.1f} s; wrote {', '.join(wrote)}")
 
 
 def cmd_select(args) -> None:

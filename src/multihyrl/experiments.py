@@ -199,15 +199,7 @@ def random_layouts(out: str | Path, agents: tuple[str, ...] = ("hybrid", "author
     result = run_grid(list(agents), paths, PAPER_NOISE, ics=ics, seed=seed, out=out, stem="random_layouts",
                       record=False, progress=progress, env=env,
                       title=f"{n_layouts} random layouts, {lo}-{hi} obstacles, the paper's four noise settings")
-    totals = {}
-    for row in result["rows"]:
-        t = totals.setdefault(row["agent"], {"episodes": 0, "failures": 0, "collision": 0, "failures_without_noise": 0})
-        fail = report.failures(row)
-        n = fail + report.successes(row)
-        t["episodes"] += n
-        t["failures"] += fail
-        t["collision"] += row["collision"]
-        t["failures_without_noise"] += fail if row["eps_p"] == 0 and row["eps_xi"] == 0 else 0
+    totals = {row.pop("agent"): row for row in report.failure_rows(result["rows"], keys=("agent",))}
     report.write_json(totals, out / "random_layouts_totals.json")
     return {**result, "totals": totals}
 

@@ -69,6 +69,22 @@ def failure_totals(outcome_arrays: Iterable[np.ndarray]) -> dict[str, int]:
     return {"failures": sum(c.values()), **c}
 
 
+def failure_rows(summary: Sequence[Mapping], keys: Sequence[str] = ("agent", "layout")) -> list[dict]:
+    """A grid's summary rows (one per agent x layout x setting, `experiments.summary_rows`) pooled
+    over the settings per `keys`: episodes, failures, collisions and failures without noise."""
+    rows: dict[tuple, dict] = {}
+    for r in summary:
+        key = tuple(r[k] for k in keys)
+        row = rows.setdefault(key, {**dict(zip(keys, key)), "episodes": 0, "failures": 0, "collision": 0,
+                                    "failures_without_noise": 0})
+        f = failures(r)
+        row["episodes"] += f + successes(r)
+        row["failures"] += f
+        row["collision"] += r["collision"]
+        row["failures_without_noise"] += f if r["eps_p"] == 0 and r["eps_xi"] == 0 else 0
+    return list(rows.values())
+
+
 def table_fields(rows: Sequence[Mapping]) -> list[str]:
     """Every key of the rows, in first-seen order."""
     fields: list[str] = []

@@ -41,22 +41,6 @@ def _agent_label(agent: str, out: Path) -> str:
     return f"{agent} (shipped)"
 
 
-def failure_rows(summary: list[dict], out: Path, by_layout: bool = True, **extra) -> list[dict]:
-    """Failures per agent (and layout) over a grid's settings."""
-    rows: dict[tuple, dict] = {}
-    every = f"all {len({x['layout'] for x in summary})}"
-    for r in summary:
-        key = (_agent_label(r["agent"], out), r["layout"] if by_layout else every)
-        row = rows.setdefault(key, {**extra, "agent": key[0], "layout": key[1], "episodes": 0, "failures": 0,
-                                    "collision": 0, "failures_without_noise": 0})
-        f = report.failures(r)
-        row["episodes"] += f + report.successes(r)
-        row["failures"] += f
-        row["collision"] += r["collision"]
-        row["failures_without_noise"] += f if r["eps_p"] == 0 and r["eps_xi"] == 0 else 0
-    return list(rows.values())
-
-
 def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = True) -> list[str]:
     lines = []
     rows = []
@@ -64,7 +48,9 @@ def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = Tru
         doc = _read(out / stage / f"{stem}.json")
         if doc is None:
             continue
-        rows += failure_rows(doc["summary"], out, by_layout, **({"seed": doc["seed"]} if len(stems) > 1 else {}))
+        summary = [{**r, "agent": _agent_label(r["agent"], out)} for r in doc["summary"]]
+        seed = {"seed": doc["seed"]} if len(stems) > 1 else {}
+        rows += [{**seed, **r} for r in report.failure_rows(summary, ("agent", "layout") if by_layout else ("agent",))]
     if rows:
         lines += [report.markdown_table(rows), ""]
     for stem in stems[:1]:

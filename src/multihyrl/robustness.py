@@ -173,9 +173,10 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     names = expand_layouts(list(cfg.layouts))
     rows = []
     t0 = time.perf_counter()
-    cases = [(a, n) for a in cfg.agents for n in names]
+    cases = [(a, n) for n in names for a in cfg.agents]  # layouts outer: agents of one layout share compiles
+    n_obstacles = {n: layouts.load(n).n_obstacles for n in names}
     bar = tqdm(total=len(cases) * len(cfg.attacks), desc="robustness", unit="sim", disable=not progress)
-    for agent, name in cases:
+    for i, (agent, name) in enumerate(cases):
         controller = make_controller(agent)
         layout = layouts.load(name)
         label = Path(name).stem if name.endswith(".json") else name
@@ -184,16 +185,17 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
         for kind in cfg.attacks:
             bar.set_postfix_str(f"{agent} / {label} / {kind}")
             per_attack[kind] = run_attack(controller, agent, layout, kind, budgets, starts, cfg.seed,
-                                              SimConfig(env=cfg.env))
+                                          SimConfig(env=cfg.env))
             bar.update()
         stacked = {"outcome": worst_outcome(np.stack([v["outcome"] for v in per_attack.values()]), axis=0),
                    "min_clearance": np.min([v["min_clearance"] for v in per_attack.values()], axis=0)}
         for kind, arrays in [*per_attack.items(), ("worst", stacked)]:
             rows += [_row(agent, kind, b, label, arrays, j) for j, b in enumerate(budgets)
                      if arrays.get("run", np.ones(len(budgets), bool))[j]]
-        # every (agent, layout, attack) compiles its own simulation; each executable keeps memory
-        # mappings, and a long grid would reach the kernel's limit on them (vm.max_map_count)
-        jax.clear_caches()
+        # each executable keeps memory mappings, and a long grid would reach the kernel's limit on
+        # them (vm.max_map_count): drop them when the obstacle count (hence every shape) changes
+        if i + 1 == len(cases) or n_obstacles[cases[i + 1][1]] != n_obstacles[name]:
+            jax.clear_caches()
     bar.close()
     seconds = time.perf_counter() - t0
     summary = pooled(rows)

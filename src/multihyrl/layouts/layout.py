@@ -234,6 +234,13 @@ def _unflatten(meta, data) -> Layout:
 jax.tree_util.register_pytree_node(Layout, _flatten, _unflatten)
 
 
+def unnamed(layout: Layout) -> Layout:
+    """The same layout named '' (its name is a static pytree field: as a jit argument, two layouts
+    that differ only in name would compile twice)."""
+    data, meta = _flatten(layout)
+    return _unflatten(("",) + meta[1:], data)
+
+
 def _names(indices) -> str:
     return ", ".join(str(int(i) + 1) for i in indices)
 

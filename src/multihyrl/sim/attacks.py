@@ -10,10 +10,11 @@ candidate search replaces the gradient step of the MAD attack (SA-PPO). Sample 0
 as for the square wave.
 
 - `ActionAttack` (MAD): the candidate that moves the action farthest from the unperturbed one.
-- `LookaheadAttack`: the candidate whose action, held for one sample under the true dynamics,
-  leaves the vehicle farthest from p* and closest to an obstacle (score |p+ - p*| - 2 min(d+, 1),
-  d+ the clearance after the hold): the first term stalls progress (the square wave's effect,
-  stuck episodes), the second drives into obstacles; one sample is the horizon of the hold.
+- `LookaheadAttack`: the candidate whose action, held for `horizon` samples (default 20, 1 s)
+  under the true dynamics, leaves the vehicle farthest from p* and closest to an obstacle (score
+  |p+ - p*| - 2 min(d+, 1), d+ the clearance after the hold): the first term stalls progress (the
+  square wave's effect, stuck episodes), the second drives into obstacles. A one-sample hold
+  barely separates the candidates (their positions differ by at most 0.05 |delta u|); 1 s does.
 - `SwitchAttack` (white box against MultiHyRL): a perceived position in M^ext_{1-q,lambda} outside
   M^ext_{q,lambda} (a forced q jump) when the box holds one, else one outside the focus set
   D^fcs_lambda (a lambda jump), else the one closest to the boundary of M^ext_{q,lambda}.
@@ -128,13 +129,15 @@ class ActionAttack(SearchAttack):
 @dataclass(frozen=True)
 class LookaheadAttack(SearchAttack):
     kind = "lookahead"
+    horizon: int = 20  # samples the candidate's action is held for (1 s; chosen on `validation`, NOTES)
 
     def score(self, k, cand, position, heading, controller, logic, target, t):
         actions, _ = self.victim(cand, position, heading, controller, logic, target, t)
         k_cand = cand.shape[0]
+        hold = self.horizon * self.env.dt
         nxt, _ = integrate(jnp.broadcast_to(position, (k_cand, 2)), jnp.broadcast_to(heading, (k_cand,)), actions,
-                           self.env.dt)
-        clearance = boundary_distance(self.layout, nxt, t + self.env.dt)
+                           hold)
+        clearance = boundary_distance(self.layout, nxt, t + hold)
         size = jnp.linalg.norm(cand / jnp.maximum(jnp.stack([self.eps_p, self.eps_p, self.eps_xi]), 1e-9), axis=-1)
         return jnp.linalg.norm(nxt - target, axis=-1) - 2.0 * jnp.minimum(clearance, 1.0) + 0.05 * size
 
@@ -165,7 +168,8 @@ class SwitchAttack(SearchAttack):
 
 for _cls in (ActionAttack, LookaheadAttack, SwitchAttack):
     jax.tree_util.register_dataclass(_cls, data_fields=["eps_p", "eps_xi", "layout", "setpoint"],
-                                     meta_fields=["random_candidates", "env", "alternate"])
+                                     meta_fields=["random_candidates", "env", "alternate"]
+                                     + (["horizon"] if _cls is LookaheadAttack else []))
 
 SEARCH_ATTACKS = {"action": ActionAttack, "lookahead": LookaheadAttack, "switch": SwitchAttack}
 

@@ -6,6 +6,7 @@ the JSON document of `multihyrl evaluate` (docs/CLI.md).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 
@@ -15,6 +16,7 @@ import numpy as np
 
 from .. import report
 from ..layouts import Layout, SetpointSchedule, as_schedule
+from ..layouts.layout import unnamed
 from ..types import Attack, Controller
 from .noise import SquareWave, stack
 from .simulate import Episodes, SimConfig, simulate
@@ -100,6 +102,24 @@ def episode_json(arr: Episodes, j: int, extra=()) -> dict:
     return out
 
 
+def anonymous(obj):
+    """`obj` with every `name` field blanked, nested controllers, policies, attacks and layouts
+    included. Names label results and take no part in the computation, but they are static pytree
+    fields: without this, every agent and layout of the same shapes would compile its own simulation."""
+    if isinstance(obj, Layout):
+        return unnamed(obj)
+    if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
+        return obj
+    changes = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.name == "name" and isinstance(value, str):
+            changes[f.name] = ""
+        elif isinstance(value, Layout) or (dataclasses.is_dataclass(value) and not isinstance(value, type)):
+            changes[f.name] = anonymous(value)
+    return dataclasses.replace(obj, **changes) if changes else obj
+
+
 def evaluate(controller: Controller, layout: Layout, attacks: list[Attack], starts, *, seed: int = 0,
              agent: str = "", setpoint=None, cfg: SimConfig = SimConfig()) -> Evaluation:
     """Every start under every attack, in one batch (settings x starts episodes). `setpoint`:
@@ -108,8 +128,9 @@ def evaluate(controller: Controller, layout: Layout, attacks: list[Attack], star
         setpoint if isinstance(setpoint, SetpointSchedule) else np.asarray(setpoint, np.float32))
     starts = np.asarray(starts, np.float32)
     n_s, n_a = len(starts), len(attacks)
-    batched_attack = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_s, axis=0), stack(list(attacks)))
-    raw = _simulate_jit(controller, layout, setpoint, jnp.tile(jnp.asarray(starts), (n_a, 1)),
+    batched_attack = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_s, axis=0),
+                                            stack([anonymous(a) for a in attacks]))
+    raw = _simulate_jit(anonymous(controller), unnamed(layout), setpoint, jnp.tile(jnp.asarray(starts), (n_a, 1)),
                         batched_attack, episode_keys(seed, n_s, n_a), cfg)
     raw = jax.tree_util.tree_map(np.asarray, raw)
     return Evaluation(layout=layout, agent=agent, seed=seed, attacks=list(attacks), starts=starts, raw=raw)
