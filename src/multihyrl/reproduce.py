@@ -113,7 +113,7 @@ QUICK = ReproduceConfig(
     pi0=HybridTraining(ppo=_tiny_ppo()), pi1=HybridTraining(ppo=_tiny_ppo()),
     experiments=ExperimentsConfig(
         fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
-        random_layouts=RandomLayoutsConfig(n_layouts=2, ics="circle:7:4"),
+        random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
         robustness_attacks=("square",), robustness_budgets=((0.2, 0.0),), robustness_ics="circle:7:4", compare=()))
 """`--quick`: tiny budgets end to end (a smoke test of the chain, not a result)."""
 
