@@ -109,6 +109,11 @@ def test_config_file_toml_and_json(tmp_path):
     bad.write_text(json.dumps({"env": {"n_pixels": 3}}))
     with pytest.raises(MultiHyRLError, match="n_pixels"):
         R.load_config(bad)
+    bad.write_text("[1, 2]")
+    with pytest.raises(MultiHyRLError, match="table of fields"):
+        R.load_config(bad)
+    with pytest.raises(MultiHyRLError, match="cannot read"):
+        R.load_config(tmp_path / "missing.toml")
     with pytest.raises(MultiHyRLError, match="no stage"):
         R.reproduce(tmp_path / "x", R.QUICK, until="nope", log=_quiet)
 

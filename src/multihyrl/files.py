@@ -34,6 +34,26 @@ def read_npz(path: str | Path, what: str) -> dict[str, np.ndarray]:
         raise CheckpointError(f"{what} file '{path}' is corrupt or truncated ({kind}: {exc})") from None
 
 
+def read_settings(path: str | Path, what: str, error: type[Exception]) -> dict:
+    """A `.toml` file, or JSON under any other suffix, as a dict; `error` naming `what` and the
+    file when it cannot be read, does not parse, or is not a table."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read {what} '{path}': {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text.decode()) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (ValueError, UnicodeDecodeError) as exc:
+        kind = path.suffix.lstrip(".").upper() or "JSON"
+        raise error(f"{what} '{path}' is not valid {kind}: {exc}") from None
+    if not isinstance(data, dict):
+        raise error(f"{what} '{path}' must hold a table of fields, not a {type(data).__name__}")
+    return data
+
+
 SEAL = "sidecar_sha256"
 """The sidecar key holding the SHA-256 of the sidecar's own other entries."""
 

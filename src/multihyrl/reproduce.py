@@ -123,18 +123,10 @@ def load_config(path: str | Path | None, quick: bool = False, seed: int | None =
     (nested tables for nested configs; unknown fields are refused), then `seed`."""
     base = QUICK if quick else ReproduceConfig()
     if path is not None:
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise MultiHyRLError(f"--config '{path}': {exc.strerror}") from None
-        try:
-            if path.suffix == ".toml":
-                import tomllib
+        from .files import read_settings
 
-                data = tomllib.loads(text)
-            else:
-                data = json.loads(text)
+        data = read_settings(path, "--config", MultiHyRLError)
+        try:
             base = config_from_dict(ReproduceConfig, _merge(base.to_json(), data))
         except (ValueError, TypeError) as exc:
             raise MultiHyRLError(f"--config '{path}': not a valid reproduce config ({exc})") from None

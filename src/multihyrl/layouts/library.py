@@ -10,9 +10,7 @@ File schema (docs/LAYOUTS.md):
 
 from __future__ import annotations
 
-import json
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -133,20 +131,9 @@ def _motion_from_dict(m, n: int, name: str) -> Oscillation:
 
 def read_file(path: str | Path) -> Layout:
     """A layout from a `.json` or `.toml` file (schema in the module docstring)."""
-    path = Path(path)
-    try:
-        text = path.read_bytes()
-    except OSError as exc:
-        raise LayoutError(f"cannot read layout file '{path}': {exc.strerror}") from None
-    try:
-        if path.suffix.lower() == ".toml":
-            data = tomllib.loads(text.decode())
-        else:
-            data = json.loads(text)
-    except (ValueError, UnicodeDecodeError) as exc:
-        kind = path.suffix.lstrip(".").upper() or "JSON"
-        raise LayoutError(f"layout file '{path}' is not valid {kind}: {exc}") from None
-    return from_dict(data, default_name=path.stem)
+    from ..files import read_settings
+
+    return from_dict(read_settings(path, "layout file", LayoutError), default_name=Path(path).stem)
 
 
 def load(name_or_path: str | Path | Layout, config: EnvConfig = PAPER, strict: bool = True) -> Layout:
