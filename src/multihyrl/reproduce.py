@@ -268,10 +268,6 @@ def _grid(ctx: Context, stage: str, agents: list[str], layout_names: list[str], 
                     progress=ctx.progress, record=record, env=ctx.eval_env)
 
 
-def _compare(ctx: Context) -> list[str]:
-    return list(ctx.cfg.experiments.compare) if ctx.cfg.env == PAPER else []
-
-
 def run_fig3(ctx: Context) -> None:
     """Fig. 3: the normal agent on paper-4 without noise and with eps_p = 0.2."""
     _grid(ctx, "fig3", [ctx.agent("normal")], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], ctx.cfg.seed, "fig3")
@@ -283,7 +279,7 @@ def run_fig6(ctx: Context) -> None:
     from .sim import PAPER_NOISE
 
     for seed in ctx.cfg.experiments.fig6_seeds:
-        _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *_compare(ctx)], ["paper-8", "paper-10"],
+        _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *_compare_of(ctx.cfg)], ["paper-8", "paper-10"],
               PAPER_NOISE, seed, f"fig6-seed{seed}", record=seed == ctx.cfg.experiments.fig6_seeds[0])
 
 
@@ -309,7 +305,7 @@ def run_random_layouts(ctx: Context) -> None:
     from .experiments import random_layouts
 
     r = ctx.cfg.experiments.random_layouts
-    random_layouts(ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare(ctx)), seed=ctx.cfg.seed,
+    random_layouts(ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)), seed=ctx.cfg.seed,
                    progress=ctx.progress, n_layouts=r.n_layouts, first_seed=r.first_seed,
                    obstacles=(r.min_obstacles, r.max_obstacles), within=r.within, ics=r.ics, env=ctx.eval_env)
 
@@ -319,7 +315,7 @@ def run_robustness(ctx: Context) -> None:
     from . import robustness as R
 
     x = ctx.cfg.experiments
-    agents = (ctx.agent("normal"), ctx.agent("hybrid"), ctx.agent("hybrid:hysteresis=off"), *_compare(ctx))
+    agents = (ctx.agent("normal"), ctx.agent("hybrid"), ctx.agent("hybrid:hysteresis=off"), *_compare_of(ctx.cfg))
     R.run(ctx.dir("robustness"), R.RobustnessConfig(agents=agents, attacks=x.robustness_attacks,
                                                     layouts=x.robustness_layouts, ics=x.robustness_ics,
                                                     seed=ctx.cfg.seed, budgets_override=x.robustness_budgets,
@@ -354,6 +350,7 @@ STAGE_NAMES = tuple(s.name for s in STAGES)
 
 
 def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
+    """The shipped agents run beside the pipeline's (none with another environment than the paper's)."""
     return cfg.experiments.compare if cfg.env == PAPER else ()
 
 
