@@ -98,6 +98,36 @@ def test_stage_keys_follow_settings_and_inputs():
     assert base == R.stage_key(stage["pi0"], dataclasses.replace(R.QUICK, checkpoint_every=7), {"partition": "a"})
 
 
+def test_training_stages_with_ready_inputs_are_grouped_side_by_side():
+    names = lambda cfg, until=None: [[s.name for s in b] for b in R._batches(cfg, until)]  # noqa: E731
+    groups = names(R.QUICK)
+    assert ["pi0", "pi1"] in groups and ["normal"] in groups  # normal's successors read its output
+    assert all(len(b) == 1 for b in groups if b != ["pi0", "pi1"])
+    assert ["pi0"] in names(R.QUICK, until="pi0") and ["pi1"] not in names(R.QUICK, until="pi0")
+    in_turn = names(dataclasses.replace(R.QUICK, side_by_side=1))
+    assert all(len(b) == 1 for b in in_turn) and sum(in_turn, []) == sum(groups, [])
+    with pytest.raises(MultiHyRLError, match="side_by_side"):
+        R.reproduce("unused", dataclasses.replace(R.QUICK, side_by_side=0), log=_quiet)
+
+
+def test_trainings_side_by_side_give_what_they_give_in_turn(quick, tmp_path):
+    """The fixture trained pi0 and pi1 in two threads; one after the other gives the same bits."""
+    import shutil
+
+    from multihyrl.learning.checkpoint import read_sidecar
+
+    copy = tmp_path / "in_turn"
+    shutil.copytree(quick, copy)
+    for q in ("pi0", "pi1"):
+        assert json.loads((quick / q / "stage.json").read_text())["side_by_side"] == [{"pi0": "pi1", "pi1": "pi0"}[q]]
+    for q in ("pi0", "pi1"):
+        result = R.reproduce(copy, dataclasses.replace(R.QUICK, side_by_side=1), start_from=q, until="pi1",
+                             progress=False, log=_quiet)
+        assert _ran(result) == [q] and "side_by_side" not in result["stages"][q]
+        sha = [read_sidecar(d / q / "agent.npz")["params_sha256"] for d in (copy, quick)]
+        assert sha[0] == sha[1]
+
+
 def test_config_file_toml_and_json(tmp_path):
     toml = tmp_path / "c.toml"
     toml.write_text('seed = 3\n[env]\nn_res = 32\n[pi1]\nset_barrier = "outside"\n[pi1.ppo]\nn_epochs = 4\n')

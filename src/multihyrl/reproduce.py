@@ -90,6 +90,7 @@ class ReproduceConfig:
     seed: int = 0
     env: EnvConfig = PAPER
     checkpoint_every: int = 10  # PPO updates between a training stage's checkpoints
+    side_by_side: int = 2  # training stages whose inputs are ready run in this many threads at once (1: in turn)
     normal: PPOConfig = field(default_factory=PPOConfig)
     check_episodes: int = 300
     critical: CriticalConfig = field(default_factory=CriticalConfig)
@@ -153,6 +154,7 @@ class Stage:
     settings: Callable[[ReproduceConfig], object]
     run: Callable[[Context], None]
     doc: str
+    trains: bool = False  # a PPO training: may run side by side with the next training stages
 
 
 @dataclass
@@ -160,6 +162,7 @@ class Context:
     cfg: ReproduceConfig
     out: Path
     progress: bool = True
+    stop: object | None = None  # `learning.train.StopSignals` shared by trainings run side by side
 
     def dir(self, stage: str) -> Path:
         return self.out / stage
@@ -200,7 +203,8 @@ def _train(ctx: Context, name: str, cfg: PPOConfig, seed: int, **kwargs) -> None
 
     here = ctx.dir(name)
     run_training(cfg, seed, here, resume=(here / "checkpoint" / "run.json").exists(), progress=ctx.progress,
-                 checkpoint_every=ctx.cfg.checkpoint_every, name=name, command="multihyrl reproduce", **kwargs)
+                 checkpoint_every=ctx.cfg.checkpoint_every, name=name, command="multihyrl reproduce",
+                 stop=ctx.stop, **kwargs)
 
 
 def run_normal(ctx: Context) -> None:
@@ -323,13 +327,15 @@ def run_robustness(ctx: Context) -> None:
 
 
 STAGES: tuple[Stage, ...] = (
-    Stage("normal", (), lambda c: (c.seed, c.env, c.normal), run_normal, run_normal.__doc__),
+    Stage("normal", (), lambda c: (c.seed, c.env, c.normal), run_normal, run_normal.__doc__, trains=True),
     Stage("check", ("normal",), lambda c: (c.seed, c.env, c.check_episodes), run_check, run_check.__doc__),
     Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical), run_critical, run_critical.__doc__),
     Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition), run_partition,
           run_partition.__doc__),
-    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0), lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__),
-    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1), lambda ctx: _run_pi(ctx, 1), _run_pi.__doc__),
+    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0), lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__,
+          trains=True),
+    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1), lambda ctx: _run_pi(ctx, 1), _run_pi.__doc__,
+          trains=True),
     Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
     Stage("fig6", ("normal", "partition", "pi0", "pi1"),
           lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c)), run_fig6, run_fig6.__doc__),
@@ -418,8 +424,9 @@ def _write_json(path: Path, doc: dict) -> None:
     os.replace(tmp, path)
 
 
-def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False) -> tuple[dict, bool]:
-    """Run `stage` unless cached; returns (its record, whether it ran)."""
+def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
+              note: dict | None = None) -> tuple[dict, bool]:
+    """Run `stage` unless cached; returns (its record, whether it ran). `note` goes into the record."""
     here = ctx.dir(stage.name)
     if not force and (record := cached_record(here, key)) is not None:
         return record, False
@@ -432,10 +439,53 @@ def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False) -> tupl
     t0 = time.perf_counter()
     stage.run(ctx)
     record = {"stage": stage.name, "key": key, "seconds": round(time.perf_counter() - t0, 1),
-              "resumed": same_run, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "outputs": output_hashes(here)}
+              "resumed": same_run, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "outputs": output_hashes(here),
+              **(note or {})}
     _write_json(here / "stage.json", record)
     running.unlink()
     return record, True
+
+
+def _batches(cfg: ReproduceConfig, until: str | None) -> list[list[Stage]]:
+    """The enabled stages up to `until`, in order, in groups run at once: consecutive training
+    stages none of which reads another's output, at most `cfg.side_by_side` per group."""
+    batches: list[list[Stage]] = []
+    for stage in STAGES:
+        if _enabled(stage, cfg):
+            last = batches[-1] if batches else []
+            if (stage.trains and last and all(s.trains for s in last) and len(last) < cfg.side_by_side
+                    and not set(stage.inputs) & {s.name for s in last}):
+                last.append(stage)
+            else:
+                batches.append([stage])
+        if stage.name == until:
+            break
+    return batches
+
+
+def run_side_by_side(jobs: list[tuple[Stage, str, bool]], ctx: Context) -> list[tuple[dict, bool]]:
+    """`run_stage` for each (stage, key, force) in its own thread: PPO trainings overlap well on
+    2 cores (one run keeps about 1.5 busy). Each training computes exactly what it would alone.
+    SIGTERM / SIGHUP / Ctrl-C stop every one after its current update, checkpoint saved."""
+    import signal
+    from concurrent.futures import ThreadPoolExecutor, wait
+
+    from .learning.train import StopSignals
+
+    stop = StopSignals()
+    shared = dataclasses.replace(ctx, stop=stop)
+    names = [stage.name for stage, _, _ in jobs]
+    with stop, ThreadPoolExecutor(len(jobs), thread_name_prefix="reproduce") as pool:
+        futures = [pool.submit(run_stage, stage, shared, key, force,
+                               {"side_by_side": [n for n in names if n != stage.name]})
+                   for stage, key, force in jobs]
+        try:
+            wait(futures)
+        except KeyboardInterrupt:
+            stop.signum = signal.SIGINT
+            wait(futures)
+            raise
+    return [f.result() for f in futures]  # the first failure, if any, is raised here
 
 
 def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None = None, until: str | None = None,
@@ -445,6 +495,8 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
     for option, name in (("--from", start_from), ("--until", until)):
         if name is not None and name not in STAGE_NAMES:
             raise MultiHyRLError(f"{option}: no stage '{name}' (stages: {', '.join(STAGE_NAMES)})")
+    if cfg.side_by_side < 1:
+        raise MultiHyRLError(f"side_by_side must be at least 1 (got {cfg.side_by_side})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", cfg.to_json())
@@ -453,20 +505,23 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
     records: dict[str, dict] = {}
     forced: set[str] = set()
     t0 = time.perf_counter()
-    for stage in STAGES:
-        if not _enabled(stage, cfg):
-            continue
-        force = stage.name == start_from or any(i in forced for i in stage.inputs)
-        key = stage_key(stage, cfg, {i: digests[i] for i in stage.inputs})
-        log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
-        record, ran = run_stage(stage, ctx, key, force)
-        if ran and force:
-            forced.add(stage.name)
-        log(f"[reproduce] {stage.name}: " + (f"done in {record['seconds']:.1f} s" if ran else "cached"))
-        records[stage.name] = {**record, "ran": ran}
-        digests[stage.name] = outputs_digest(record)
-        if stage.name == until:
-            break
+    for batch in _batches(cfg, until):
+        jobs = []
+        for stage in batch:
+            force = stage.name == start_from or any(i in forced for i in stage.inputs)
+            jobs.append((stage, stage_key(stage, cfg, {i: digests[i] for i in stage.inputs}), force))
+            log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
+        if len(jobs) > 1:
+            results = run_side_by_side(jobs, ctx)
+        else:
+            stage, key, force = jobs[0]
+            results = [run_stage(stage, ctx, key, force)]
+        for (stage, _, force), (record, ran) in zip(jobs, results):
+            if ran and force:
+                forced.add(stage.name)
+            log(f"[reproduce] {stage.name}: " + (f"done in {record['seconds']:.1f} s" if ran else "cached"))
+            records[stage.name] = {**record, "ran": ran}
+            digests[stage.name] = outputs_digest(record)
     seconds = time.perf_counter() - t0
     provenance = write_provenance(out, cfg, records, seconds)
     from .reproduce_report import write_report
@@ -489,6 +544,7 @@ def write_provenance(out: Path, cfg: ReproduceConfig, records: dict[str, dict], 
                        "cpus": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]},
            "seconds": round(seconds, 1),
            "stages": {name: {"inputs": {i: outputs_digest(records[i]) for i in by_name[name].inputs},
+                             "side_by_side": r.get("side_by_side", []),
                              **{k: r[k] for k in ("key", "seconds", "ran", "resumed", "finished", "outputs")}}
                       for name, r in records.items()}}
     path = out / "provenance.json"

@@ -59,16 +59,27 @@ def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = Tru
     return lines
 
 
+def stages_wall_time(records: dict[str, dict]) -> float:
+    """The stages' wall time: each group run side by side counts by its longest stage."""
+    groups: dict[frozenset, float] = {}
+    for name, r in records.items():
+        group = frozenset([name, *r.get("side_by_side", [])])
+        groups[group] = max(groups.get(group, 0.0), r["seconds"])
+    return sum(groups.values())
+
+
 def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
     """Write `out/report.md` from the stages' files."""
     lines = ["# multihyrl reproduce", "",
              f"Seed {cfg.seed}; configuration in [config.json](config.json), provenance (commit, hashes, machine) in "
              "[provenance.json](provenance.json).", "", "## Stages", ""]
     stage_rows = [{"stage": name, "seconds": r["seconds"], "this run": "ran" if r["ran"] else "cached",
-                   "resumed": r.get("resumed", False), "key": r["key"][:12]} for name, r in records.items()]
+                   "resumed": r.get("resumed", False), "side by side with": ", ".join(r.get("side_by_side", [])),
+                   "key": r["key"][:12]} for name, r in records.items()]
     lines += [report.markdown_table(stage_rows),
-              "", f"Total wall time of the stages: {sum(r['seconds'] for r in records.values()):.1f} s "
-              "(a cached stage shows the time it took when it ran).", ""]
+              "", f"Total wall time of the stages: {stages_wall_time(records):.1f} s "
+              "(a cached stage shows the time it took when it ran; stages run side by side count once, "
+              "by the longest; a resumed stage shows the time of its last part).", ""]
     sections = {
         "normal": lambda: [_image(out, out / "normal" / "curve.png", "normal agent's training curve"), ""],
         "check": lambda: [f"`{json.dumps(_read(out / 'check' / 'check.json'))}`", ""],

@@ -17,6 +17,7 @@ uninterrupted one row for row. SIGTERM/SIGHUP then raise `TrainingInterrupted`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import signal
@@ -113,10 +114,13 @@ def plot_curve(rows: list[dict], out: Path, title: str) -> None:
     save_figure(fig, out, dpi=100)
 
 
-class _StopSignals:
+class StopSignals:
     """SIGTERM and SIGHUP, while training, only note that a stop was asked for; the loop reads
     `signum` at the end of each update. Installed from the main thread only; a signal that is
-    ignored (SIGHUP under `nohup`) stays ignored. The previous handlers come back on exit."""
+    ignored (SIGHUP under `nohup`) stays ignored. The previous handlers come back on exit.
+
+    One instance may be shared by trainings that run side by side in threads (`drive(stop=...)`,
+    `multihyrl reproduce`): the main thread enters it, and sets `signum` itself on Ctrl-C."""
 
     NAMES = ("SIGTERM", "SIGHUP")
 
@@ -128,7 +132,7 @@ class _StopSignals:
         if self.signum is None:
             self.signum = signum
 
-    def __enter__(self) -> "_StopSignals":
+    def __enter__(self) -> "StopSignals":
         if threading.current_thread() is threading.main_thread():
             for name in self.NAMES:
                 sig = getattr(signal, name, None)
@@ -152,12 +156,13 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, task: Task | Non
 
 def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
           snapshot_every: int = 0, name: str = "normal", command: str = "", progress: bool = True,
-          extra_meta: dict | None = None) -> Path:
+          extra_meta: dict | None = None, stop: StopSignals | None = None) -> Path:
     """Run `trainer` from `seed` into `out` (the module docstring's folder): progress, curve,
     checkpoints, snapshots, resume.
 
     Raises `TrainingInterrupted` after SIGTERM/SIGHUP and re-raises KeyboardInterrupt, both once
-    the checkpoint of the last completed update is written.
+    the checkpoint of the last completed update is written. `stop`: a `StopSignals` entered by
+    the caller (a training run in a worker thread); by default the run installs its own.
     """
     from tqdm import tqdm
 
@@ -217,9 +222,10 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False,
     bar = tqdm(total=n_updates * rollout, initial=start * rollout, unit="step",
                unit_scale=True, disable=not progress, desc=f"train {name}", dynamic_ncols=True)
     t_last = time.perf_counter()
-    stop = _StopSignals()
+    owns_stop = stop is None
+    stop = stop or StopSignals()
     try:
-        with stop:
+        with stop if owns_stop else contextlib.nullcontext():
             for u in range(start, n_updates):
                 # `runner` stays the last completed update until its curve row is in `rows`:
                 # whatever interrupts this block, checkpoint() saves a state and a curve that agree
@@ -235,7 +241,7 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False,
                 shown = {_short(k): metrics[k] for k in trainer.log_fields}
                 bar.set_postfix(sps=f"{rollout / dt:,.0f}", **{k: f"{v:.2f}" for k, v in shown.items()})
                 if not progress:  # one log line per update instead of the bar
-                    print(f"update {u + 1}/{n_updates} steps {(u + 1) * rollout} sps {rollout / dt:.0f} "
+                    print(f"{name}: update {u + 1}/{n_updates} steps {(u + 1) * rollout} sps {rollout / dt:.0f} "
                           + " ".join(f"{k} {v:.3f}" for k, v in shown.items()), flush=True)
                 if snapshot_every and (u + 1) % snapshot_every == 0:
                     trainer.save(out / "snapshots" / f"agent-u{u + 1:05d}.npz", runner.params, **meta(),
