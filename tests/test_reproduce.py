@@ -62,6 +62,10 @@ def test_quick_run_artefacts_load_and_record_what_made_them(quick):
         meta = read_sidecar(quick / name / "agent.npz")
         assert meta["seed"] == seed and meta["command"] == "multihyrl reproduce"
         assert meta["ppo_config"]["env"] == dataclasses.asdict(R.QUICK.env)
+    for q in ("pi0", "pi1"):  # snapshot_every = 1 in --quick: one snapshot per update, each loads
+        snapshots = sorted((quick / q / "snapshots").glob("*.npz"))
+        assert [p.name for p in snapshots] == ["agent-u00001.npz", "agent-u00002.npz"]
+        load_policy(snapshots[0])
     assert len(load_critical_points(quick / "critical" / "critical_points.npz")["critical_points"]) > 0
     load(quick / "partition" / "sets.npz")
     assert make_controller(ctx.agent("hybrid")).name.startswith("hybrid:pi0=")

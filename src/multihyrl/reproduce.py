@@ -49,6 +49,7 @@ class HybridTraining:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     set_barrier: str = "inside"  # `hybrid.policies.SET_BARRIERS`
     critical_start_fraction: float = 0.0
+    snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`; 0: none); none is used
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ QUICK = ReproduceConfig(
     checkpoint_every=1, normal=_tiny_ppo().replace(total_steps=6 * 4 * 128), check_episodes=16,
     critical=CriticalConfig(grid=6, n_rp=2, horizon_steps=40, n_it=2, n_cp=12),
     partition=PartitionConfig(grid=80, dilation_angles=24, cache_resolution=0.05),
-    pi0=HybridTraining(ppo=_tiny_ppo()), pi1=HybridTraining(ppo=_tiny_ppo()),
+    pi0=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1), pi1=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1),
     experiments=ExperimentsConfig(
         fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
         random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
@@ -259,7 +260,7 @@ def _run_pi(ctx: Context, q: int) -> None:
     cfg = ctx.ppo(training.ppo)
     task = set_task(load(ctx.dir("partition") / "sets.npz"), q, cfg.env, layout=ctx.canonical,
                     critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier)
-    _train(ctx, f"pi{q}", cfg, ctx.cfg.seed + q, task=task,
+    _train(ctx, f"pi{q}", cfg, ctx.cfg.seed + q, task=task, snapshot_every=training.snapshot_every,
            extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
                        "critical_start_fraction": training.critical_start_fraction})
 
