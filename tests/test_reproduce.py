@@ -187,3 +187,19 @@ def test_failure_rows_pool_settings_per_group():
                             "failures_without_noise": 1}
     assert report.failure_rows(rows, ("agent",)) == [{"agent": "a", "episodes": 30, "failures": 4, "collision": 3,
                                                       "failures_without_noise": 1}]
+
+
+def test_export_copies_the_report_with_everything_it_links_to(quick, tmp_path):
+    from multihyrl.reproduce_report import EXPORTED_ARTEFACTS, export_report, linked_files
+
+    dest = tmp_path / "docs_reproduce"
+    assert main(["reproduce", "--quick", "--out", str(quick), "--no-progress", "--export", str(dest)]) == 0
+    linked = linked_files(quick, quick / "report.md")
+    assert any(p.suffix == ".png" for p in linked) and any(p.suffix == ".md" for p in linked)
+    for path in linked:  # every link of the copy resolves inside the copy
+        assert (dest / path.relative_to(quick.resolve())).is_file()
+    for name in ("report.md", "config.json", "provenance.json", *EXPORTED_ARTEFACTS):
+        assert (dest / name).read_bytes() == (quick / name).read_bytes()
+    assert not list(dest.rglob("checkpoint"))
+    with pytest.raises(FileNotFoundError, match="no report"):
+        export_report(tmp_path / "nothing", dest)

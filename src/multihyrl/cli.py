@@ -498,6 +498,11 @@ def cmd_reproduce(args) -> None:
     ran = [name for name, r in result["stages"].items() if r["ran"]]
     print(f"{len(ran)} stage(s) ran ({', '.join(ran) or 'none: all cached'}) in {result['seconds']:.1f} s; "
           f"wrote {result['report']} and {result['provenance']}")
+    if args.export:
+        from .reproduce_report import export_report
+
+        copied = export_report(args.out, args.export)
+        print(f"exported the report and {len(copied) - 1} file(s) it needs to {args.export}")
 
 
 # --------------------------------------------------------------------------------- parser
@@ -619,9 +624,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="TOML or JSON of ReproduceConfig fields (see --show-config)")
     p.add_argument("--quick", action="store_true", help="tiny budgets end to end (a smoke test, minutes)")
     p.add_argument("--from", dest="start_from", choices=STAGE_NAMES, metavar="STAGE",
-                   help=f"rerun this stage and everything after it ({', '.join(STAGE_NAMES)})")
+                   help=f"rerun this stage and the stages that read its outputs ({', '.join(STAGE_NAMES)})")
     p.add_argument("--until", choices=STAGE_NAMES, metavar="STAGE", help="stop after this stage")
     p.add_argument("--show-config", action="store_true", help="print the resolved configuration as JSON and stop")
+    p.add_argument("--export", metavar="DEST", help="then copy the report, what it links to, the config, the "
+                   "provenance and the run's agents and sets to DEST (how docs/reproduce/ is made)")
     p.set_defaults(func=cmd_reproduce)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")

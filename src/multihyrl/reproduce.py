@@ -491,8 +491,8 @@ def run_side_by_side(jobs: list[tuple[Stage, str, bool]], ctx: Context) -> list[
 
 def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None = None, until: str | None = None,
               progress: bool = True, log=print) -> dict:
-    """Run every stage in order (cached; `start_from` reruns a stage and what follows it, `until`
-    stops after a stage), then write `report.md` and `provenance.json` under `out`."""
+    """Run every stage in order (cached; `start_from` reruns a stage and every stage that reads
+    its outputs, `until` stops after a stage), then write `report.md` and `provenance.json` under `out`."""
     for option, name in (("--from", start_from), ("--until", until)):
         if name is not None and name not in STAGE_NAMES:
             raise MultiHyRLError(f"{option}: no stage '{name}' (stages: {', '.join(STAGE_NAMES)})")

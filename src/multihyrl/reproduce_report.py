@@ -4,6 +4,8 @@ beside the numbers, and the wall time per stage (docs/METHOD.md §17)."""
 from __future__ import annotations
 
 import json
+import re
+import shutil
 from pathlib import Path
 
 from . import report
@@ -104,3 +106,47 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+EXPORTED_ARTEFACTS = ("normal/agent.npz", "normal/agent.json", "critical/critical_points.npz",
+                      "critical/critical_points.json", "partition/sets.npz", "partition/sets.json",
+                      "pi0/agent.npz", "pi0/agent.json", "pi1/agent.npz", "pi1/agent.json")
+"""The run's agents, critical points and sets, copied with its report (`export_report`)."""
+
+_LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def linked_files(out: Path, markdown: Path) -> set[Path]:
+    """The files under `out` that `markdown` links to, and those their Markdown links to."""
+    seen: set[Path] = set()
+    todo = [markdown]
+    while todo:
+        page = todo.pop()
+        for target in _LINK.findall(page.read_text()):
+            path = (page.parent / target).resolve()
+            if "://" in target or not path.is_file() or not path.is_relative_to(out.resolve()) or path in seen:
+                continue
+            seen.add(path)
+            if path.suffix == ".md":
+                todo.append(path)
+    return seen
+
+
+def export_report(out: str | Path, dest: str | Path) -> list[Path]:
+    """Copy `out/report.md`, the files it links to, `config.json`, `provenance.json` and the
+    run's agents and sets (`EXPORTED_ARTEFACTS`) to `dest`, keeping their relative paths (the
+    links keep working): what `docs/reproduce/` holds. Returns the copied files."""
+    out, dest = Path(out), Path(dest)
+    report_md = out / "report.md"
+    if not report_md.is_file():
+        raise FileNotFoundError(f"no report in '{out}': run `multihyrl reproduce --out {out}` first")
+    files = {report_md.resolve(), *linked_files(out, report_md)}
+    files |= {(out / name).resolve() for name in ("config.json", "provenance.json", *EXPORTED_ARTEFACTS)
+              if (out / name).is_file()}
+    copied = []
+    for path in sorted(files):
+        target = dest / path.relative_to(out.resolve())
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, target)
+        copied.append(target)
+    return copied
