@@ -71,6 +71,10 @@ def test_quick_run_artefacts_load_and_record_what_made_them(quick):
     assert make_controller(ctx.agent("hybrid")).name.startswith("hybrid:pi0=")
     for stem in ("fig3/fig3", "fig6/fig6-seed0", "fig9/fig9", "random_layouts/random_layouts"):
         assert json.loads((quick / f"{stem}.json").read_text())["episodes"] > 0
+    # pi_curve: the pair after update 1 (snapshots) and the final pair (update 2), 2 starts x 4 settings each
+    rows = json.loads((quick / "pi_curve" / "pi_curve.json").read_text())["rows"]
+    assert [(r["pi0_update"], r["pi1_update"]) for r in rows] == [(1, 1), (2, 2)]
+    assert all(r["episodes"] == 8 for r in rows) and (quick / "pi_curve" / "pi_curve.png").exists()
 
 
 def test_rerun_is_cached_and_a_changed_setting_reruns_only_what_depends_on_it(quick):

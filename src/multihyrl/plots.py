@@ -131,6 +131,22 @@ def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = 
     return save_figure(fig, out)
 
 
+def plot_pi_curve(rows: list[dict], out: str | Path) -> Path:
+    """MultiHyRL's failures against pi_0's training steps (`multihyrl reproduce`, stage pi_curve):
+    all failures, those without noise and the collisions, of each row's episodes."""
+    plt = _pyplot()
+    steps = np.array([r["steps"] for r in rows]) / 1e6
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot(steps, [r["failures"] for r in rows], "o-", label="failures, the four settings")
+    ax.plot(steps, [r["failures_without_noise"] for r in rows], "s--", label="failures without noise")
+    ax.plot(steps, [r["collision"] for r in rows], "x:", label="collisions")
+    ax.set(xlabel="pi_0 training steps (M)", ylabel=f"of {rows[0]['episodes']} episodes" if rows else "",
+           title="MultiHyRL along pi_q's training, random layouts")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, out)
+
+
 def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float = 0.04, extent: float = 9.0) -> Path:
     """Figs. 4, 5, 7: at each world point, for the obstacle whose Voronoi cell it is nearest to,
     M^ext_{0,l} only blue, M^ext_{1,l} only green, their overlap red; Voronoi boundaries black."""

@@ -75,6 +75,9 @@ class ExperimentsConfig:
     fig8_runs: int = 200
     fig8_gif_fps: float = 5.0
     random_layouts: RandomLayoutsConfig = field(default_factory=RandomLayoutsConfig)
+    # pi_curve: MultiHyRL from the pi stages' snapshots, update by update, on other random layouts
+    pi_curve: RandomLayoutsConfig = field(default_factory=lambda: RandomLayoutsConfig(
+        n_layouts=12, first_seed=6001, ics="circle:7:20"))
     robustness_layouts: tuple[str, ...] = ("paper-8",)
     robustness_attacks: tuple[str, ...] = ("square", "action", "lookahead", "switch")
     robustness_budgets: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.1, 0.0), (0.2, 0.0))
@@ -116,6 +119,7 @@ QUICK = ReproduceConfig(
     experiments=ExperimentsConfig(
         fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
         random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
+        pi_curve=RandomLayoutsConfig(n_layouts=1, first_seed=6001, ics="circle:7:2"),
         robustness_attacks=("square",), robustness_budgets=((0.2, 0.0),), robustness_ics="circle:7:4", compare=()))
 """`--quick`: tiny budgets end to end (a smoke test of the chain, not a result)."""
 
@@ -305,14 +309,62 @@ def run_fig8(ctx: Context) -> None:
                 progress=ctx.progress, env=ctx.eval_env, cfg=moving.MovingConfig(gif_fps=x.fig8_gif_fps))
 
 
-def run_random_layouts(ctx: Context) -> None:
-    """Fresh random layouts under the paper's four noise settings (`experiments.random_layouts`)."""
+def _random_layouts(ctx: Context, stage: str, agents: tuple[str, ...], r: RandomLayoutsConfig) -> dict:
+    """`experiments.random_layouts` for `agents` on the layouts `r` draws, into the stage's folder."""
     from .experiments import random_layouts
 
-    r = ctx.cfg.experiments.random_layouts
-    random_layouts(ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)), seed=ctx.cfg.seed,
-                   progress=ctx.progress, n_layouts=r.n_layouts, first_seed=r.first_seed,
-                   obstacles=(r.min_obstacles, r.max_obstacles), within=r.within, ics=r.ics, env=ctx.eval_env)
+    return random_layouts(ctx.dir(stage), agents, seed=ctx.cfg.seed, progress=ctx.progress, n_layouts=r.n_layouts,
+                          first_seed=r.first_seed, obstacles=(r.min_obstacles, r.max_obstacles), within=r.within,
+                          ics=r.ics, env=ctx.eval_env)
+
+
+def run_random_layouts(ctx: Context) -> None:
+    """Fresh random layouts under the paper's four noise settings (`experiments.random_layouts`)."""
+    _random_layouts(ctx, "random_layouts", (ctx.agent("hybrid"), *_compare_of(ctx.cfg)),
+                    ctx.cfg.experiments.random_layouts)
+
+
+def _final_update(ctx: Context, q: int) -> int:
+    return (ctx.cfg.pi0 if q == 0 else ctx.cfg.pi1).ppo.n_updates
+
+
+def snapshot_pairs(ctx: Context) -> list[tuple[int, int]]:
+    """(pi_0's update, pi_1's update) of every pair `pi_curve` evaluates: each update below both
+    final ones at which both pi stages kept a snapshot, then the final pair."""
+    import re
+
+    found = [{int(m.group(1)) for p in (ctx.dir(f"pi{q}") / "snapshots").glob("agent-u*.npz")
+              if (m := re.fullmatch(r"agent-u(\d+)\.npz", p.name))} for q in (0, 1)]
+    finals = (_final_update(ctx, 0), _final_update(ctx, 1))
+    return [(u, u) for u in sorted(found[0] & found[1]) if u < min(finals)] + [finals]
+
+
+def run_pi_curve(ctx: Context) -> None:
+    """MultiHyRL along training: the pair (pi_0, pi_1) after the same update, for every update both
+    pi stages kept a snapshot of, and the final pair, on random layouts of their own seeds.
+    Analysis only: nothing downstream uses it (no selection among snapshots)."""
+    from .plots import plot_pi_curve
+    from .report import markdown_table, write_json
+
+    r = ctx.cfg.experiments.pi_curve
+    sets = ctx.dir("partition") / "sets.npz"
+
+    def policy(q: int, u: int) -> Path:
+        final = u == _final_update(ctx, q)
+        return ctx.dir(f"pi{q}") / ("agent.npz" if final else f"snapshots/agent-u{u:05d}.npz")
+
+    def agent(pair: tuple[int, int]) -> str:
+        return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}"
+
+    pairs = snapshot_pairs(ctx)
+    totals = _random_layouts(ctx, "pi_curve", tuple(agent(p) for p in pairs), r)["totals"]
+    rows = [{"pi0_update": u0, "pi1_update": u1, "steps": u0 * ctx.cfg.pi0.ppo.rollout_size,
+             **totals[agent((u0, u1))]} for u0, u1 in pairs]
+    here = ctx.dir("pi_curve")
+    write_json({"layouts": r.n_layouts, "first_seed": r.first_seed, "ics": r.ics, "rows": rows},
+               here / "pi_curve.json")
+    (here / "pi_curve.md").write_text(markdown_table(rows) + "\n")
+    plot_pi_curve(rows, here / "pi_curve.png")
 
 
 def run_robustness(ctx: Context) -> None:
@@ -348,6 +400,9 @@ STAGES: tuple[Stage, ...] = (
     Stage("random_layouts", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c)), run_random_layouts,
           run_random_layouts.__doc__),
+    Stage("pi_curve", ("partition", "pi0", "pi1"),
+          lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates), run_pi_curve,
+          run_pi_curve.__doc__),
     Stage("robustness", ("normal", "partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
                      c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c)),
@@ -364,7 +419,8 @@ def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
 def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:
     x = cfg.experiments
     return {"fig3": x.fig3, "fig9": x.fig9, "fig8": x.fig8_runs > 0, "fig6": bool(x.fig6_seeds),
-            "random_layouts": x.random_layouts.n_layouts > 0}.get(stage.name, True)
+            "random_layouts": x.random_layouts.n_layouts > 0, "pi_curve": x.pi_curve.n_layouts > 0,
+            }.get(stage.name, True)
 
 
 # ----------------------------------------------------------------------------- cache

@@ -18,6 +18,7 @@ PAPER_CLAIMS = {
     "fig9": "MultiHyRL reaches p* for radii 0.4-0.9 with the sets of radius 0.5 (App. C.2)",
     "fig8": "MultiHyRL tracks the switching set point past moving obstacles under noise (App. C.1)",
     "random_layouts": "not in the paper (layouts nobody tuned on)",
+    "pi_curve": "not in the paper (MultiHyRL from pi_q's snapshots along training, random layouts of other seeds)",
     "robustness": "not in the paper (adaptive attacks, docs/METHOD.md §15)",
 }
 
@@ -95,6 +96,9 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
         "fig8": lambda: [_image(out, out / "fig8" / "fig8.png", "Fig. 8"), "",
                          "Tables: [fig8.md](fig8/fig8.md).", ""],
         "random_layouts": lambda: _grid_section(out, "random_layouts", ["random_layouts"], by_layout=False),
+        "pi_curve": lambda: [_image(out, out / "pi_curve" / "pi_curve.png", "MultiHyRL along training"), "",
+                             *([(out / "pi_curve" / "pi_curve.md").read_text(), ""]
+                               if (out / "pi_curve" / "pi_curve.md").exists() else [])],
         "robustness": lambda: [_image(out, out / "robustness" / "robustness.png", "robustness"), "",
                                "Tables: [robustness.md](robustness/robustness.md).", ""],
     }
