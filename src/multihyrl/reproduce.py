@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import __version__
 from .config import PAPER, EnvConfig, config_from_dict
@@ -37,6 +38,9 @@ from .errors import MultiHyRLError
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
 from .learning.ppo import PPOConfig
+
+if TYPE_CHECKING:
+    from .learning.train import StopSignals
 
 FORMAT = "multihyrl-reproduce/1"
 
@@ -49,7 +53,7 @@ class HybridTraining:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     set_barrier: str = "inside"  # `hybrid.policies.SET_BARRIERS`
     critical_start_fraction: float = 0.0
-    snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`; 0: none); none is used
+    snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`, read by pi_curve; 0: none)
 
 
 @dataclass(frozen=True)
@@ -167,7 +171,7 @@ class Context:
     cfg: ReproduceConfig
     out: Path
     progress: bool = True
-    stop: object | None = None  # `learning.train.StopSignals` shared by trainings run side by side
+    stop: StopSignals | None = None  # shared by trainings run side by side
 
     def dir(self, stage: str) -> Path:
         return self.out / stage
