@@ -104,6 +104,13 @@ def test_stage_keys_follow_settings_and_inputs():
     assert R.stage_key(stage["partition"], R.QUICK, {}) != R.stage_key(stage["partition"], env, {})
     # checkpointing does not change a result, so it is not part of any key
     assert base == R.stage_key(stage["pi0"], dataclasses.replace(R.QUICK, checkpoint_every=7), {"partition": "a"})
+    # the key a raised budget continues: the same for every total_steps, not for other settings
+    longer = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(R.QUICK.pi0, ppo=R.QUICK.pi0.ppo.replace(
+        total_steps=10 * R.QUICK.pi0.ppo.total_steps)))
+    assert base != R.stage_key(stage["pi0"], longer, {"partition": "a"})
+    assert (R.stage_key(stage["pi0"], longer, {"partition": "a"}, budget=False)
+            == R.stage_key(stage["pi0"], R.QUICK, {"partition": "a"}, budget=False)
+            != R.stage_key(stage["pi0"], other, {"partition": "a"}, budget=False))
 
 
 def test_training_stages_with_ready_inputs_are_grouped_side_by_side():
@@ -207,3 +214,28 @@ def test_export_copies_the_report_with_everything_it_links_to(quick, tmp_path):
     assert not list(dest.rglob("checkpoint"))
     with pytest.raises(FileNotFoundError, match="no report"):
         export_report(tmp_path / "nothing", dest)
+
+
+def test_a_raised_budget_continues_the_training_and_a_lowered_one_starts_over(quick, tmp_path):
+    """The normal agent to 3 updates, then to the fixture's 6: the run continues from update 3 and
+    ends with the fixture's bits; back to 3, the folder is wiped and the 3-update agent comes back."""
+    from multihyrl.errors import CheckpointError
+    from multihyrl.learning.checkpoint import read_sidecar
+    from multihyrl.learning.train import run_training
+
+    out = tmp_path / "budget"
+    short = dataclasses.replace(R.QUICK, normal=R.QUICK.normal.replace(total_steps=3 * 4 * 128))
+    sha = lambda d: read_sidecar(d / "normal" / "agent.npz")["params_sha256"]  # noqa: E731
+    first = R.reproduce(out, short, until="normal", progress=False, log=_quiet)["stages"]["normal"]
+    assert first["ran"] and "continued_from_update" not in first
+    sha3 = sha(out)
+    longer = R.reproduce(out, R.QUICK, until="normal", progress=False, log=_quiet)["stages"]["normal"]
+    assert longer["ran"] and longer["continued_from_update"] == 3 and not longer["resumed"]
+    assert sha(out) == sha(quick) and longer["key"] == json.loads((quick / "normal" / "stage.json").read_text())["key"]
+    rows = (out / "normal" / "curve.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5, 6]
+    # a training may not be resumed with fewer updates than its checkpoint holds
+    with pytest.raises(CheckpointError, match="past this command's 3 updates"):
+        run_training(R.Context(short, out).ppo(short.normal), 0, out / "normal", resume=True, progress=False)
+    again = R.reproduce(out, short, until="normal", progress=False, log=_quiet)["stages"]["normal"]
+    assert again["ran"] and "continued_from_update" not in again and sha(out) == sha3

@@ -9,7 +9,9 @@ unchanged and whose files still hash as recorded; a changed setting reruns that 
 everything downstream (their input hashes change). A stage killed in the middle (SIGKILL
 included) leaves `DIR/<stage>/running.json` with its key: a rerun with the same key resumes
 the training stages from their last checkpoint (`learning.train.drive`, which is exact) and
-restarts the others (they are deterministic); a rerun with another key wipes the folder first.
+restarts the others (they are deterministic); a rerun with another key wipes the folder first,
+except where a training's only change is a larger budget (`total_steps`): it continues from its
+checkpoint, as the authors' two-stage training does, to the bits a single run would give.
 
 One `ReproduceConfig` holds every stage's settings, the environment's constants included
 (`env`: the obstacle radius, the image size, the reward weights ...), and is read from a TOML
@@ -164,6 +166,7 @@ class Stage:
     run: Callable[[Context], None]
     doc: str
     trains: bool = False  # a PPO training: may run side by side with the next training stages
+    budget: Callable[[ReproduceConfig], int] | None = None  # a training's PPO updates (raising it continues the run)
 
 
 @dataclass
@@ -384,15 +387,16 @@ def run_robustness(ctx: Context) -> None:
 
 
 STAGES: tuple[Stage, ...] = (
-    Stage("normal", (), lambda c: (c.seed, c.env, c.normal), run_normal, run_normal.__doc__, trains=True),
+    Stage("normal", (), lambda c: (c.seed, c.env, c.normal), run_normal, run_normal.__doc__, trains=True,
+          budget=lambda c: c.normal.n_updates),
     Stage("check", ("normal",), lambda c: (c.seed, c.env, c.check_episodes), run_check, run_check.__doc__),
     Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical), run_critical, run_critical.__doc__),
     Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition), run_partition,
           run_partition.__doc__),
     Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0), lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__,
-          trains=True),
+          trains=True, budget=lambda c: c.pi0.ppo.n_updates),
     Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1), lambda ctx: _run_pi(ctx, 1), _run_pi.__doc__,
-          trains=True),
+          trains=True, budget=lambda c: c.pi1.ppo.n_updates),
     Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
     Stage("fig6", ("normal", "partition", "pi0", "pi1"),
           lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c)), run_fig6, run_fig6.__doc__),
@@ -454,10 +458,22 @@ def _jsonable(obj):
     return obj
 
 
-def stage_key(stage: Stage, cfg: ReproduceConfig, input_digests: dict[str, str]) -> str:
-    """What a stage's result depends on: its settings, its inputs' outputs, the package version."""
-    body = {"stage": stage.name, "settings": _jsonable(stage.settings(cfg)), "inputs": input_digests,
-            "version": __version__}
+def _without_budget(obj):
+    """`obj` (JSON-like) with every `total_steps` field dropped."""
+    if isinstance(obj, dict):
+        return {k: _without_budget(v) for k, v in obj.items() if k != "total_steps"}
+    if isinstance(obj, list):
+        return [_without_budget(v) for v in obj]
+    return obj
+
+
+def stage_key(stage: Stage, cfg: ReproduceConfig, input_digests: dict[str, str], budget: bool = True) -> str:
+    """What a stage's result depends on: its settings, its inputs' outputs, the package version.
+    `budget=False`: the same without the PPO budgets (`total_steps`), the key of a training that
+    a larger budget continues (`run_stage`)."""
+    settings = _jsonable(stage.settings(cfg))
+    body = {"stage": stage.name, "settings": settings if budget else _without_budget(json.loads(
+        json.dumps(settings, default=str))), "inputs": input_digests, "version": __version__}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -485,23 +501,51 @@ def _write_json(path: Path, doc: dict) -> None:
     os.replace(tmp, path)
 
 
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text() or "{}")
+    except (OSError, ValueError):
+        return {}
+
+
+def continued_update(here: Path, continues: str, updates: int) -> int | None:
+    """The checkpointed update a training with a raised budget continues from: the folder's last
+    run (`running.json`, else `stage.json`) had the same key but for `total_steps`, and its
+    checkpoint is at most `updates` (the new budget) far. None: nothing to continue."""
+    earlier = _read_json(here / "running.json") or _read_json(here / "stage.json")
+    if not continues or earlier.get("continues") != continues:
+        return None
+    done = [_read_json(here / "checkpoint" / name).get("update") for name in ("run.json", "run.json.next")]
+    done = [d for d in done if isinstance(d, int)]
+    return max(done) if done and max(done) <= updates else None
+
+
 def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
-              note: dict | None = None) -> tuple[dict, bool]:
-    """Run `stage` unless cached; returns (its record, whether it ran). `note` goes into the record."""
+              note: dict | None = None, continues: str = "") -> tuple[dict, bool]:
+    """Run `stage` unless cached; returns (its record, whether it ran). `note` goes into the record.
+    `continues`: a training stage's key without its budget; when the folder's last run had the
+    same one, a raised budget continues that run from its checkpoint instead of starting over
+    (exact: PPO's updates do not depend on `total_steps`)."""
     here = ctx.dir(stage.name)
     if not force and (record := cached_record(here, key)) is not None:
         return record, False
     running = here / "running.json"
-    same_run = running.exists() and json.loads(running.read_text() or "{}").get("key") == key and not force
-    if here.exists() and not same_run:
+    same_run = _read_json(running).get("key") == key and not force
+    start = None if same_run or force or stage.budget is None else continued_update(
+        here, continues, stage.budget(ctx.cfg))
+    if here.exists() and not same_run and start is None:
         shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
-    _write_json(running, {"key": key, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    since = {"continued_from_update": start} if start is not None else {}
+    if same_run:
+        since = {k: v for k, v in _read_json(running).items() if k == "continued_from_update"}
+    _write_json(running, {"key": key, "continues": continues, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                          **since})
     t0 = time.perf_counter()
     stage.run(ctx)
-    record = {"stage": stage.name, "key": key, "seconds": round(time.perf_counter() - t0, 1),
+    record = {"stage": stage.name, "key": key, "continues": continues, "seconds": round(time.perf_counter() - t0, 1),
               "resumed": same_run, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "outputs": output_hashes(here),
-              **(note or {})}
+              **since, **(note or {})}
     _write_json(here / "stage.json", record)
     running.unlink()
     return record, True
@@ -524,8 +568,8 @@ def _batches(cfg: ReproduceConfig, until: str | None) -> list[list[Stage]]:
     return batches
 
 
-def run_side_by_side(jobs: list[tuple[Stage, str, bool]], ctx: Context) -> list[tuple[dict, bool]]:
-    """`run_stage` for each (stage, key, force) in its own thread: PPO trainings overlap well on
+def run_side_by_side(jobs: list[tuple[Stage, str, bool, str]], ctx: Context) -> list[tuple[dict, bool]]:
+    """`run_stage` for each (stage, key, force, continues) in its own thread: PPO trainings overlap well on
     2 cores (one run keeps about 1.5 busy). Each training computes exactly what it would alone.
     SIGTERM / SIGHUP / Ctrl-C stop every one after its current update, checkpoint saved."""
     import signal
@@ -535,11 +579,11 @@ def run_side_by_side(jobs: list[tuple[Stage, str, bool]], ctx: Context) -> list[
 
     stop = StopSignals()
     shared = dataclasses.replace(ctx, stop=stop)
-    names = [stage.name for stage, _, _ in jobs]
+    names = [stage.name for stage, *_ in jobs]
     with stop, ThreadPoolExecutor(len(jobs), thread_name_prefix="reproduce") as pool:
         futures = [pool.submit(run_stage, stage, shared, key, force,
-                               {"side_by_side": [n for n in names if n != stage.name]})
-                   for stage, key, force in jobs]
+                               {"side_by_side": [n for n in names if n != stage.name]}, continues)
+                   for stage, key, force, continues in jobs]
         try:
             wait(futures)
         except KeyboardInterrupt:
@@ -570,14 +614,16 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
         jobs = []
         for stage in batch:
             force = stage.name == start_from or any(i in forced for i in stage.inputs)
-            jobs.append((stage, stage_key(stage, cfg, {i: digests[i] for i in stage.inputs}), force))
+            inputs = {i: digests[i] for i in stage.inputs}
+            jobs.append((stage, stage_key(stage, cfg, inputs), force,
+                         stage_key(stage, cfg, inputs, budget=False) if stage.budget else ""))
             log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
         if len(jobs) > 1:
             results = run_side_by_side(jobs, ctx)
         else:
-            stage, key, force = jobs[0]
-            results = [run_stage(stage, ctx, key, force)]
-        for (stage, _, force), (record, ran) in zip(jobs, results):
+            stage, key, force, continues = jobs[0]
+            results = [run_stage(stage, ctx, key, force, continues=continues)]
+        for (stage, _, force, _), (record, ran) in zip(jobs, results):
             if ran and force:
                 forced.add(stage.name)
             log(f"[reproduce] {stage.name}: " + (f"done in {record['seconds']:.1f} s" if ran else "cached"))

@@ -186,6 +186,9 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False,
         if same(info.get("config")) != same(run_meta["config"]):
             raise CheckpointError(f"cannot resume '{out}': its config differs from this command's "
                                   f"(only --steps may change)")
+        if int(runner.update) > n_updates:
+            raise CheckpointError(f"cannot resume '{out}': its checkpoint is at update {int(runner.update)}, "
+                                  f"past this command's {n_updates} updates (--steps may grow, not shrink)")
         for key in ("seed", "name"):
             if info.get(key) != run_meta[key]:
                 raise CheckpointError(f"cannot resume '{out}': its {key} differs from this command's "
