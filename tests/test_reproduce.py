@@ -75,6 +75,23 @@ def test_quick_run_artefacts_load_and_record_what_made_them(quick):
     rows = json.loads((quick / "pi_curve" / "pi_curve.json").read_text())["rows"]
     assert [(r["pi0_update"], r["pi1_update"]) for r in rows] == [(1, 1), (2, 2)]
     assert all(r["episodes"] == 8 for r in rows) and (quick / "pi_curve" / "pi_curve.png").exists()
+    assert json.loads((quick / "pi_curve" / "pi_curve.json").read_text())["references"] == []
+
+
+def test_pi_curve_draws_the_compare_agents_on_the_same_episodes(quick, tmp_path):
+    import shutil
+
+    copy = tmp_path / "compare"
+    shutil.copytree(quick, copy)
+    x = dataclasses.replace(R.QUICK.experiments, compare=("hybrid",), fig6_seeds=(),
+                            random_layouts=dataclasses.replace(R.QUICK.experiments.random_layouts, n_layouts=0))
+    result = R.reproduce(copy, dataclasses.replace(R.QUICK, experiments=x), until="pi_curve", progress=False,
+                         log=_quiet)
+    assert _ran(result) == ["pi_curve"]  # the shipped agent joins the curve's grid, nothing else reruns
+    doc = json.loads((copy / "pi_curve" / "pi_curve.json").read_text())
+    assert [r["agent"] for r in doc["references"]] == ["hybrid"] and doc["references"][0]["episodes"] == 8
+    assert doc["rows"] == json.loads((quick / "pi_curve" / "pi_curve.json").read_text())["rows"]
+    assert "The `compare` agents" in (copy / "pi_curve" / "pi_curve.md").read_text()
 
 
 def test_rerun_is_cached_and_a_changed_setting_reruns_only_what_depends_on_it(quick):

@@ -131,15 +131,19 @@ def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = 
     return save_figure(fig, out)
 
 
-def plot_pi_curve(rows: list[dict], out: str | Path) -> Path:
+def plot_pi_curve(rows: list[dict], out: str | Path, references: list[dict] = ()) -> Path:
     """MultiHyRL's failures against pi_0's training steps (`multihyrl reproduce`, stage pi_curve):
-    all failures, those without noise and the collisions, of each row's episodes."""
+    all failures, those without noise and the collisions, of each row's episodes; each of
+    `references` (other agents on the same episodes) is a horizontal line at its failures."""
     plt = _pyplot()
     steps = np.array([r["steps"] for r in rows]) / 1e6
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.plot(steps, [r["failures"] for r in rows], "o-", label="failures, the four settings")
     ax.plot(steps, [r["failures_without_noise"] for r in rows], "s--", label="failures without noise")
     ax.plot(steps, [r["collision"] for r in rows], "x:", label="collisions")
+    for i, ref in enumerate(references):
+        ax.axhline(ref["failures"], color=f"C{3 + i}", lw=1, alpha=0.7, label=f"{ref['agent']}: {ref['failures']}")
+    ax.set_yscale("symlog", linthresh=10)  # the first snapshots fail by the hundred, the last by a few
     ax.set(xlabel="pi_0 training steps (M)", ylabel=f"of {rows[0]['episodes']} episodes" if rows else "",
            title="MultiHyRL along pi_q's training, random layouts")
     ax.grid(alpha=0.3)

@@ -348,7 +348,8 @@ def snapshot_pairs(ctx: Context) -> list[tuple[int, int]]:
 
 def run_pi_curve(ctx: Context) -> None:
     """MultiHyRL along training: the pair (pi_0, pi_1) after the same update, for every update both
-    pi stages kept a snapshot of, and the final pair, on random layouts of their own seeds.
+    pi stages kept a snapshot of, and the final pair, on random layouts of their own seeds, with
+    the `compare` agents on the same episodes as reference lines.
     Analysis only: nothing downstream uses it (no selection among snapshots)."""
     from .plots import plot_pi_curve
     from .report import markdown_table, write_json
@@ -364,14 +365,18 @@ def run_pi_curve(ctx: Context) -> None:
         return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}"
 
     pairs = snapshot_pairs(ctx)
-    totals = _random_layouts(ctx, "pi_curve", tuple(agent(p) for p in pairs), r)["totals"]
+    compare = _compare_of(ctx.cfg)
+    totals = _random_layouts(ctx, "pi_curve", (*(agent(p) for p in pairs), *compare), r)["totals"]
     rows = [{"pi0_update": u0, "pi1_update": u1, "steps": u0 * ctx.cfg.pi0.ppo.rollout_size,
              **totals[agent((u0, u1))]} for u0, u1 in pairs]
+    references = [{"agent": name, **totals[name]} for name in compare]
     here = ctx.dir("pi_curve")
-    write_json({"layouts": r.n_layouts, "first_seed": r.first_seed, "ics": r.ics, "rows": rows},
-               here / "pi_curve.json")
-    (here / "pi_curve.md").write_text(markdown_table(rows) + "\n")
-    plot_pi_curve(rows, here / "pi_curve.png")
+    write_json({"layouts": r.n_layouts, "first_seed": r.first_seed, "ics": r.ics, "rows": rows,
+                "references": references}, here / "pi_curve.json")
+    tables = [markdown_table(rows)] + (["The `compare` agents on the same episodes:", markdown_table(references)]
+                                       if references else [])
+    (here / "pi_curve.md").write_text("\n\n".join(tables) + "\n")
+    plot_pi_curve(rows, here / "pi_curve.png", references)
 
 
 def run_robustness(ctx: Context) -> None:
@@ -409,7 +414,8 @@ STAGES: tuple[Stage, ...] = (
           lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c)), run_random_layouts,
           run_random_layouts.__doc__),
     Stage("pi_curve", ("partition", "pi0", "pi1"),
-          lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates), run_pi_curve,
+          lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates,
+                     _compare_of(c)), run_pi_curve,
           run_pi_curve.__doc__),
     Stage("robustness", ("normal", "partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
