@@ -137,6 +137,8 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["train", "adversary", "--out", "x", "--set", "n_minibatches=7"], "does not divide the rollout"),
     (["train", "adversary", "--out", "x", "--eps-p", "0"], "one > 0"),
     (["experiment", "fig8", "--attack", "square"], "--attack to robustness, fig3, fig6 and fig9"),
+    (["experiment", "fig6", "--ics", "circle:7:4"], "--ics to robustness and random_layouts"),
+    (["experiment", "fig3", "--first-seed", "6001"], "apply to random_layouts only"),
     (["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0,0", "--attack", "square"],
      "not both"),
 ])
@@ -242,3 +244,12 @@ def test_wilson_interval():
     assert wilson_interval(100, 100)[1] == 1.0 and math.isclose(sum(wilson_interval(50, 100)), 1.0)
     with pytest.raises(MultiHyRLError):
         wilson_interval(1, 0)
+
+
+def test_random_layouts_from_the_command_line_take_their_draw_and_starts(capsys, tmp_path):
+    out = tmp_path / "rl"
+    assert main(["experiment", "random_layouts", "--agent", "hybrid", "--n-layouts", "1", "--first-seed", "6001",
+                 "--ics", "circle:7:2", "--out", str(out), "--no-progress"]) == 0
+    totals = json.loads((out / "random_layouts_totals.json").read_text())
+    assert totals["hybrid"]["episodes"] == 8  # 1 layout x 2 starts x the four settings
+    assert [p.name for p in (out / "layouts").glob("*.json")] == ["random-6001.json"]

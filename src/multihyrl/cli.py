@@ -379,10 +379,16 @@ def cmd_experiment(args) -> None:
         for spec in args.attack:
             parse_attack(spec, load_layout("paper-4"))  # a bad spec fails here, before any simulation
         extra["attacks"] = tuple(args.attack)
-    if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.ics or args.quick
+    if args.name == "random_layouts":
+        extra.update({k: v for k, v in (("n_layouts", args.n_layouts), ("first_seed", args.first_seed),
+                                        ("ics", args.ics)) if v is not None})
+    elif args.n_layouts is not None or args.first_seed is not None:
+        raise MultiHyRLError("--n-layouts and --first-seed apply to random_layouts only")
+    if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.quick
+                                      or (args.ics and args.name != "random_layouts")
                                       or (args.attack and args.name not in ("fig3", "fig6", "fig9"))):
-        raise MultiHyRLError("--eps-p, --eps-xi, --layout, --ics and --quick apply to robustness only, "
-                             "--attack to robustness, fig3, fig6 and fig9")
+        raise MultiHyRLError("--eps-p, --eps-xi, --layout and --quick apply to robustness only, --ics to "
+                             "robustness and random_layouts, --attack to robustness, fig3, fig6 and fig9")
     result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
                  progress=not args.no_progress, **extra)
     print(Path(result["table"]).read_text())
@@ -683,7 +689,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", action="append", metavar="NAME|FILE", help="robustness: layouts ('holdout': the "
                                                                           "shipped random ones)")
     p.add_argument("--quick", action="store_true", help="robustness: one layout, three budgets, 20 starts")
-    p.add_argument("--ics", help="robustness: starts (default paper: the paper's 100)")
+    p.add_argument("--ics", help="robustness: starts (default paper: the paper's 100); random_layouts: starts "
+                                 "on every layout (default circle:7:40)")
+    p.add_argument("--n-layouts", type=POSITIVE_INT, help="random_layouts: how many layouts (default 33)")
+    p.add_argument("--first-seed", type=int, help="random_layouts: the first layout seed (default 7001)")
     p.add_argument("--games", type=POSITIVE_INT, default=CTF_DEFAULTS["games"],
                    help="ctf: games per noise setting (default 200)")
     p.add_argument("--seconds", type=POSITIVE, default=CTF_DEFAULTS["seconds"],
