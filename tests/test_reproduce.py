@@ -256,3 +256,51 @@ def test_a_raised_budget_continues_the_training_and_a_lowered_one_starts_over(qu
         run_training(R.Context(short, out).ppo(short.normal), 0, out / "normal", resume=True, progress=False)
     again = R.reproduce(out, short, until="normal", progress=False, log=_quiet)["stages"]["normal"]
     assert again["ran"] and "continued_from_update" not in again and sha(out) == sha3
+
+
+def test_trainings_side_by_side_never_draw_their_curves_at_once(quick, tmp_path, monkeypatch):
+    """matplotlib is not thread-safe: the two trainings' curve plots take turns (plots.FIGURE_LOCK)."""
+    import shutil
+    import threading
+
+    import multihyrl.learning.train as T
+
+    copy = tmp_path / "plots"
+    shutil.copytree(quick, copy)
+    for q in ("pi0", "pi1"):
+        shutil.rmtree(copy / q)
+    inside, most, guard = [0], [0], threading.Lock()
+
+    def slow_plot(rows, out, title):
+        with guard:
+            inside[0] += 1
+            most[0] = max(most[0], inside[0])
+        time.sleep(0.05)
+        with guard:
+            inside[0] -= 1
+
+    monkeypatch.setattr(T, "plot_curve", slow_plot)
+    result = R.reproduce(copy, R.QUICK, until="pi1", progress=False, log=_quiet)
+    assert _ran(result) == ["pi0", "pi1"] and result["stages"]["pi0"]["side_by_side"] == ["pi1"]
+    assert most[0] == 1
+
+
+def test_a_failed_training_side_by_side_is_logged_at_once_and_raised_after_the_others(tmp_path):
+    finished = []
+
+    def fails(ctx):
+        raise RuntimeError("boom")
+
+    def slow(ctx):
+        time.sleep(0.5)
+        finished.append(time.perf_counter())
+
+    stages = [R.Stage("a", (), lambda c: (), fails, "a", trains=True),
+              R.Stage("b", (), lambda c: (), slow, "b", trains=True)]
+    logged = []
+    with pytest.raises(RuntimeError, match="boom"):
+        R.run_side_by_side([(s, "k", False, "") for s in stages], R.Context(R.QUICK, tmp_path),
+                           lambda m: logged.append((time.perf_counter(), m)))
+    assert len(logged) == 1 and "a: failed (RuntimeError: boom); b still running" in logged[0][1]
+    assert finished and logged[0][0] < finished[0]  # reported before the other training ended
+    assert (tmp_path / "b" / "stage.json").exists() and not (tmp_path / "a" / "stage.json").exists()

@@ -6,6 +6,7 @@ Matplotlib is imported lazily (the Agg backend), so nothing here slows down the 
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,12 @@ from .types import EpisodeOutcome
 def plural(n: int, noun: str) -> str:
     """'1 obstacle', '2 obstacles' ('switch' -> 'switches')."""
     return f"{n} {noun}{'' if n == 1 else ('es' if noun.endswith(('s', 'sh', 'ch', 'x')) else 's')}"
+
+
+FIGURE_LOCK = threading.RLock()
+"""Held while a figure is drawn from a thread that may run beside another (a training's curve in
+`multihyrl reproduce`): matplotlib is not thread-safe (its mathtext parser fails when two threads
+lay out tick labels at once)."""
 
 
 def _pyplot():

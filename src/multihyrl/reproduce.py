@@ -574,12 +574,14 @@ def _batches(cfg: ReproduceConfig, until: str | None) -> list[list[Stage]]:
     return batches
 
 
-def run_side_by_side(jobs: list[tuple[Stage, str, bool, str]], ctx: Context) -> list[tuple[dict, bool]]:
+def run_side_by_side(jobs: list[tuple[Stage, str, bool, str]], ctx: Context, log=print) -> list[tuple[dict, bool]]:
     """`run_stage` for each (stage, key, force, continues) in its own thread: PPO trainings overlap well on
     2 cores (one run keeps about 1.5 busy). Each training computes exactly what it would alone.
-    SIGTERM / SIGHUP / Ctrl-C stop every one after its current update, checkpoint saved."""
+    SIGTERM / SIGHUP / Ctrl-C stop every one after its current update, checkpoint saved. A stage
+    that fails is logged at once; the others go on (a rerun resumes the failed one from its last
+    checkpoint), and its error is raised when they are done."""
     import signal
-    from concurrent.futures import ThreadPoolExecutor, wait
+    from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
     from .learning.train import StopSignals
 
@@ -591,7 +593,13 @@ def run_side_by_side(jobs: list[tuple[Stage, str, bool, str]], ctx: Context) -> 
                                {"side_by_side": [n for n in names if n != stage.name]}, continues)
                    for stage, key, force, continues in jobs]
         try:
-            wait(futures)
+            pending, name_of = set(futures), dict(zip(futures, names))
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                for f in done:
+                    if f.exception() is not None:
+                        log(f"[reproduce] {name_of[f]}: failed ({type(f.exception()).__name__}: {f.exception()}); "
+                            f"{', '.join(name_of[p] for p in pending) or 'nothing'} still running")
         except KeyboardInterrupt:
             stop.signum = signal.SIGINT
             wait(futures)
@@ -625,7 +633,7 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
                          stage_key(stage, cfg, inputs, budget=False) if stage.budget else ""))
             log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
         if len(jobs) > 1:
-            results = run_side_by_side(jobs, ctx)
+            results = run_side_by_side(jobs, ctx, log)
         else:
             stage, key, force, continues = jobs[0]
             results = [run_stage(stage, ctx, key, force, continues=continues)]

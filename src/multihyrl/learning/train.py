@@ -31,6 +31,7 @@ import jax
 import numpy as np
 
 from ..errors import CheckpointError, TrainingInterrupted
+from ..plots import FIGURE_LOCK
 from .checkpoint import has_run, load_run, save_agent, save_run
 from .ppo import PPOConfig, Task, make_train
 
@@ -219,7 +220,8 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False,
         kept = [r for r in rows if r["update"] <= done]
         _write_curve(out / "curve.csv", kept, fields)
         save_run(ckpt, runner, **run_meta, update=done)
-        plot(kept, out / "curve.png", f"{name} (seed {seed})")
+        with FIGURE_LOCK:  # trainings side by side draw their curves from two threads
+            plot(kept, out / "curve.png", f"{name} (seed {seed})")
         return done
 
     bar = tqdm(total=n_updates * rollout, initial=start * rollout, unit="step",
