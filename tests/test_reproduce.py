@@ -299,7 +299,7 @@ def test_a_failed_training_side_by_side_is_logged_at_once_and_raised_after_the_o
               R.Stage("b", (), lambda c: (), slow, "b", trains=True)]
     logged = []
     with pytest.raises(RuntimeError, match="boom"):
-        R.run_side_by_side([(s, "k", False, "") for s in stages], R.Context(R.QUICK, tmp_path),
+        R.run_side_by_side([R.StageJob(s, "k") for s in stages], R.Context(R.QUICK, tmp_path),
                            lambda m: logged.append((time.perf_counter(), m)))
     assert len(logged) == 1 and "a: failed (RuntimeError: boom); b still running" in logged[0][1]
     assert finished and logged[0][0] < finished[0]  # reported before the other training ended

@@ -169,6 +169,17 @@ class Stage:
     budget: Callable[[ReproduceConfig], int] | None = None  # a training's PPO updates (raising it continues the run)
 
 
+@dataclass(frozen=True)
+class StageJob:
+    """One stage to run now: its key, whether `--from` forces it, and (a training) its key
+    without the budget, which a raised `total_steps` continues (`run_stage`)."""
+
+    stage: Stage
+    key: str
+    force: bool = False
+    continues: str = ""
+
+
 @dataclass
 class Context:
     cfg: ReproduceConfig
@@ -536,15 +547,16 @@ def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
     if not force and (record := cached_record(here, key)) is not None:
         return record, False
     running = here / "running.json"
-    same_run = _read_json(running).get("key") == key and not force
-    start = None if same_run or force or stage.budget is None else continued_update(
-        here, continues, stage.budget(ctx.cfg))
-    if here.exists() and not same_run and start is None:
-        shutil.rmtree(here)
+    earlier = _read_json(running)
+    same_run = earlier.get("key") == key and not force
+    if same_run:  # a resumed run keeps what it continued from
+        since = {k: v for k, v in earlier.items() if k == "continued_from_update"}
+    else:
+        start = None if force or stage.budget is None else continued_update(here, continues, stage.budget(ctx.cfg))
+        since = {} if start is None else {"continued_from_update": start}
+        if here.exists() and start is None:
+            shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
-    since = {"continued_from_update": start} if start is not None else {}
-    if same_run:
-        since = {k: v for k, v in _read_json(running).items() if k == "continued_from_update"}
     _write_json(running, {"key": key, "continues": continues, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                           **since})
     t0 = time.perf_counter()
@@ -574,8 +586,8 @@ def _batches(cfg: ReproduceConfig, until: str | None) -> list[list[Stage]]:
     return batches
 
 
-def run_side_by_side(jobs: list[tuple[Stage, str, bool, str]], ctx: Context, log=print) -> list[tuple[dict, bool]]:
-    """`run_stage` for each (stage, key, force, continues) in its own thread: PPO trainings overlap well on
+def run_side_by_side(jobs: list[StageJob], ctx: Context, log=print) -> list[tuple[dict, bool]]:
+    """`run_stage` for each job in its own thread: PPO trainings overlap well on
     2 cores (one run keeps about 1.5 busy). Each training computes exactly what it would alone.
     SIGTERM / SIGHUP / Ctrl-C stop every one after its current update, checkpoint saved. A stage
     that fails is logged at once; the others go on (a rerun resumes the failed one from its last
@@ -587,11 +599,11 @@ def run_side_by_side(jobs: list[tuple[Stage, str, bool, str]], ctx: Context, log
 
     stop = StopSignals()
     shared = dataclasses.replace(ctx, stop=stop)
-    names = [stage.name for stage, *_ in jobs]
+    names = [job.stage.name for job in jobs]
     with stop, ThreadPoolExecutor(len(jobs), thread_name_prefix="reproduce") as pool:
-        futures = [pool.submit(run_stage, stage, shared, key, force,
-                               {"side_by_side": [n for n in names if n != stage.name]}, continues)
-                   for stage, key, force, continues in jobs]
+        futures = [pool.submit(run_stage, job.stage, shared, job.key, job.force,
+                               {"side_by_side": [n for n in names if n != job.stage.name]}, job.continues)
+                   for job in jobs]
         try:
             pending, name_of = set(futures), dict(zip(futures, names))
             while pending:
@@ -629,20 +641,21 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
         for stage in batch:
             force = stage.name == start_from or any(i in forced for i in stage.inputs)
             inputs = {i: digests[i] for i in stage.inputs}
-            jobs.append((stage, stage_key(stage, cfg, inputs), force,
-                         stage_key(stage, cfg, inputs, budget=False) if stage.budget else ""))
+            jobs.append(StageJob(stage, stage_key(stage, cfg, inputs), force,
+                                 stage_key(stage, cfg, inputs, budget=False) if stage.budget else ""))
             log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
         if len(jobs) > 1:
             results = run_side_by_side(jobs, ctx, log)
         else:
-            stage, key, force, continues = jobs[0]
-            results = [run_stage(stage, ctx, key, force, continues=continues)]
-        for (stage, _, force, _), (record, ran) in zip(jobs, results):
-            if ran and force:
-                forced.add(stage.name)
-            log(f"[reproduce] {stage.name}: " + (f"done in {record['seconds']:.1f} s" if ran else "cached"))
-            records[stage.name] = {**record, "ran": ran}
-            digests[stage.name] = outputs_digest(record)
+            job = jobs[0]
+            results = [run_stage(job.stage, ctx, job.key, job.force, continues=job.continues)]
+        for job, (record, ran) in zip(jobs, results):
+            name = job.stage.name
+            if ran and job.force:
+                forced.add(name)
+            log(f"[reproduce] {name}: " + (f"done in {record['seconds']:.1f} s" if ran else "cached"))
+            records[name] = {**record, "ran": ran}
+            digests[name] = outputs_digest(record)
     seconds = time.perf_counter() - t0
     provenance = write_provenance(out, cfg, records, seconds)
     from .reproduce_report import write_report
