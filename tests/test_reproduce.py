@@ -53,7 +53,7 @@ def test_quick_run_artefacts_load_and_record_what_made_them(quick):
     from multihyrl.artifacts import load_policy
     from multihyrl.experiments import make_controller
     from multihyrl.hybrid.critical import load_critical_points
-    from multihyrl.hybrid.sets import load
+    from multihyrl.hybrid.sets import load, read_sets_sidecar
     from multihyrl.learning.checkpoint import read_sidecar
 
     ctx = R.Context(R.QUICK, quick)
@@ -62,6 +62,8 @@ def test_quick_run_artefacts_load_and_record_what_made_them(quick):
         meta = read_sidecar(quick / name / "agent.npz")
         assert meta["seed"] == seed and meta["command"] == "multihyrl reproduce"
         assert meta["ppo_config"]["env"] == dataclasses.asdict(R.QUICK.env)
+    sets_sha256 = read_sets_sidecar(quick / "partition" / "sets.npz")["sha256"]
+    assert [read_sidecar(quick / q / "agent.npz")["sets_sha256"] for q in ("pi0", "pi1")] == [sets_sha256] * 2
     for q in ("pi0", "pi1"):  # snapshot_every = 1 in --quick: one snapshot per update, each loads
         snapshots = sorted((quick / q / "snapshots").glob("*.npz"))
         assert [p.name for p in snapshots] == ["agent-u00001.npz", "agent-u00002.npz"]

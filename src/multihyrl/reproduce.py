@@ -276,15 +276,17 @@ def run_partition(ctx: Context) -> None:
 def _run_pi(ctx: Context, q: int) -> None:
     """Sec. 4.4: pi_q from a fresh init on the canonical setting restricted to M^ext_q."""
     from .hybrid.policies import set_task
-    from .hybrid.sets import load
+    from .hybrid.sets import load, read_sets_sidecar
 
     training = ctx.cfg.pi0 if q == 0 else ctx.cfg.pi1
     cfg = ctx.ppo(training.ppo)
-    task = set_task(load(ctx.dir("partition") / "sets.npz"), q, cfg.env, layout=ctx.canonical,
+    sets = ctx.dir("partition") / "sets.npz"
+    task = set_task(load(sets), q, cfg.env, layout=ctx.canonical,
                     critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier)
     _train(ctx, f"pi{q}", cfg, ctx.cfg.seed + q, task=task, snapshot_every=training.snapshot_every,
            extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
-                       "critical_start_fraction": training.critical_start_fraction})
+                       "critical_start_fraction": training.critical_start_fraction,
+                       "sets_sha256": read_sets_sidecar(sets)["sha256"]})
 
 
 def _grid(ctx: Context, stage: str, agents: list[str], layout_names: list[str], noise, seed: int, stem: str,
