@@ -160,9 +160,26 @@ def test_circle_phase_gives_starts_off_the_paper_ones():
     np.testing.assert_allclose(np.linalg.norm(off[:, :2], axis=1), 7.0, rtol=1e-6)
     gap = np.min(np.linalg.norm(off[:, None, :2] - paper[None, :, :2], axis=-1))
     np.testing.assert_allclose(gap, 2 * 7.0 * np.sin(np.pi / 600), rtol=1e-4)  # half a 1.2 degree step
-    for bad in ("circle:7:100:0.5:1", "circle:7:0", "circle:7:x"):
+    for bad in ("circle:7:100:0.5:1:2", "circle:7:0", "circle:7:x", "circle:7:100:0:x"):
         with pytest.raises(MultiHyRLError):
             parse(bad, (0.0, 0.0))
+
+
+def test_circle_turn_rotates_only_the_heading():
+    """circle:R:N:PHASE:TURN: the same positions as without TURN, each heading turned by TURN
+    (wrapped to (-pi, pi]); TURN = pi faces away from p*."""
+    from multihyrl.sim.ics import parse
+
+    setpoint = (1.0, -2.0)
+    toward = parse("circle:7:40", setpoint)
+    away = parse(f"circle:7:40:0:{np.pi}", setpoint)
+    np.testing.assert_array_equal(away[:, :2], toward[:, :2])
+    assert np.all(np.abs(away[:, 2]) <= np.pi + 1e-6)
+    facing = np.stack([np.cos(away[:, 2]), np.sin(away[:, 2])], axis=1)
+    outward = (away[:, :2] - np.asarray(setpoint)) / 7.0
+    np.testing.assert_allclose(facing, outward, atol=1e-5)
+    quarter = parse("circle:7:40:0:0.5", setpoint)
+    np.testing.assert_allclose(np.cos(quarter[:, 2] - toward[:, 2]), np.cos(0.5), atol=1e-5)
 
 
 def test_agent_and_layout_names_do_not_cost_a_compile():

@@ -529,7 +529,7 @@ def _options() -> dict[str, argparse.ArgumentParser]:
         "noise": parent(("--noise",), dict(action="append", metavar="EPS_P,EPS_XI",
                                            help="square-wave noise of eq. 15 (repeatable; default: the paper's "
                                                 "four settings)")),
-        "ics": parent(("--ics",), dict(default="paper", help="paper | circle:R:N[:PHASE] | "
+        "ics": parent(("--ics",), dict(default="paper", help="paper | circle:R:N[:PHASE[:TURN]] | "
                                                              "grid:XMIN:XMAX:YMIN:YMAX:N | FILE (default paper)")),
     }
 
@@ -715,7 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", nargs="+", required=True, metavar="NAME|FILE",
                    help="validation layouts (keep the reported figure's layouts out); 'validation' and "
                         "'holdout' name the shipped random layouts")
-    p.add_argument("--ics", default="circle:7:100", help="paper | circle:R:N[:PHASE] | grid:... | FILE")
+    p.add_argument("--ics", default="circle:7:100", help="paper | circle:R:N[:PHASE[:TURN]] | grid:... | FILE")
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets ('authors': theirs)")
     p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
                    help="score under these attacks instead of --noise (repeatable; see evaluate)")

@@ -3,7 +3,8 @@
 `for_layout` is what commands use: it parses the spec and keeps only starts in free space.
 
 `paper`: 100 positions on the circle of radius 7 around p* (angle 2 pi k / 100), heading to p*.
-Also `circle:R:N`, `grid:XMIN:XMAX:YMIN:YMAX:N` (N x N, heading to p*), and files: JSON
+Also `circle:R:N[:PHASE[:TURN]]` (TURN: radians added to the heading to p*, e.g. pi faces away),
+`grid:XMIN:XMAX:YMIN:YMAX:N` (N x N, heading to p*), and files: JSON
 (list of [x, y] or [x, y, theta]) or CSV with the same columns.
 """
 
@@ -36,13 +37,17 @@ def single(setpoint, values) -> np.ndarray:
     return np.array([values], np.float32)
 
 
-def circle(setpoint, radius: float = 7.0, count: int = 100, phase: float = 0.0) -> np.ndarray:
-    """`count` starts on the circle about p*, at angles 2 pi (k + phase) / count, facing p*.
-    The paper's (Sec. 5) are radius 7, count 100, phase 0; e.g. count 300, phase 0.5 gives 300
-    starts none of which is one of the paper's (for validation on the paper's layouts)."""
+def circle(setpoint, radius: float = 7.0, count: int = 100, phase: float = 0.0, turn: float = 0.0) -> np.ndarray:
+    """`count` starts on the circle about p*, at angles 2 pi (k + phase) / count, facing p* turned
+    by `turn` radians (0: facing p*, pi: facing away). The paper's (Sec. 5) are radius 7, count
+    100, phase 0, turn 0; e.g. count 300, phase 0.5 gives 300 starts none of which is one of the
+    paper's (for validation on the paper's layouts)."""
     angles = 2 * np.pi * (np.arange(count) + phase) / count
     xy = np.asarray(setpoint, np.float64) + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    return np.column_stack([xy, towards(setpoint, xy)]).astype(np.float32)
+    heading = towards(setpoint, xy)
+    if turn:
+        heading = np.angle(np.exp(1j * (heading + turn)))  # wrapped to (-pi, pi]
+    return np.column_stack([xy, heading]).astype(np.float32)
 
 
 def grid(setpoint, xmin, xmax, ymin, ymax, count: int) -> np.ndarray:
@@ -72,7 +77,7 @@ def from_file(setpoint, path: str | Path) -> np.ndarray:
 
 
 def parse(spec: str, setpoint) -> np.ndarray:
-    """`paper`, `circle:R:N[:PHASE]`, `grid:XMIN:XMAX:YMIN:YMAX:N` or a file path: (S, 3) starts."""
+    """`paper`, `circle:R:N[:PHASE[:TURN]]`, `grid:XMIN:XMAX:YMIN:YMAX:N` or a file path: (S, 3) starts."""
     if spec == "paper":
         return circle(setpoint, 7.0, 100)
     kind, _, rest = spec.partition(":")
@@ -80,7 +85,8 @@ def parse(spec: str, setpoint) -> np.ndarray:
         values = rest.split(":")
         counts, build = GENERATORS[kind]
         if len(values) not in counts:
-            raise MultiHyRLError(f"--ics '{spec}': expected paper, circle:R:N[:PHASE] or grid:XMIN:XMAX:YMIN:YMAX:N")
+            raise MultiHyRLError(f"--ics '{spec}': expected paper, circle:R:N[:PHASE[:TURN]] or "
+                                 f"grid:XMIN:XMAX:YMIN:YMAX:N")
         return build(setpoint, values, f"--ics {spec}")
     return from_file(setpoint, spec)
 
@@ -88,8 +94,9 @@ def parse(spec: str, setpoint) -> np.ndarray:
 def _circle_spec(setpoint, values, what):
     radius = number(values[0], f"{what}: R", minimum=0.0, exclusive=True)
     count = number(values[1], f"{what}: N", integer=True, minimum=1)
-    phase = number(values[2], f"{what}: PHASE") if len(values) == 3 else 0.0
-    return circle(setpoint, radius, count, phase)
+    phase = number(values[2], f"{what}: PHASE") if len(values) >= 3 else 0.0
+    turn = number(values[3], f"{what}: TURN") if len(values) == 4 else 0.0
+    return circle(setpoint, radius, count, phase, turn)
 
 
 def _grid_spec(setpoint, values, what):
@@ -100,7 +107,7 @@ def _grid_spec(setpoint, values, what):
     return grid(setpoint, x0, x1, y0, y1, count)
 
 
-GENERATORS = {"circle": ((2, 3), _circle_spec), "grid": ((5,), _grid_spec)}
+GENERATORS = {"circle": ((2, 3, 4), _circle_spec), "grid": ((5,), _grid_spec)}
 """Generated start sets: their number of ':'-separated values and their builder."""
 
 
