@@ -167,7 +167,7 @@ def test_circle_phase_gives_starts_off_the_paper_ones():
 
 def test_circle_turn_rotates_only_the_heading():
     """circle:R:N:PHASE:TURN: the same positions as without TURN, each heading turned by TURN
-    (wrapped to (-pi, pi]); TURN = pi faces away from p*."""
+    (wrapped to [-pi, pi)); TURN = pi faces away from p*."""
     from multihyrl.sim.ics import parse
 
     setpoint = (1.0, -2.0)

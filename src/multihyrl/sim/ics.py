@@ -46,7 +46,9 @@ def circle(setpoint, radius: float = 7.0, count: int = 100, phase: float = 0.0, 
     xy = np.asarray(setpoint, np.float64) + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
     heading = towards(setpoint, xy)
     if turn:
-        heading = np.angle(np.exp(1j * (heading + turn)))  # wrapped to (-pi, pi]
+        from ..env.dynamics import wrap_angle
+
+        heading = np.asarray(wrap_angle(heading + turn))
     return np.column_stack([xy, heading]).astype(np.float32)
 
 
