@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -131,6 +132,25 @@ def test_stage_keys_follow_settings_and_inputs():
             == R.stage_key(stage["pi0"], R.QUICK, {"partition": "a"}, budget=False)
             != R.stage_key(stage["pi0"], other, {"partition": "a"}, budget=False))
 
+
+def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_only():
+    """`experiments.turn_band` (docs/METHOD.md §10.1) is in the specs of the pipeline's MultiHyRL and
+    of the compare agents, and in the keys of the stages that evaluate them, not of the trainings."""
+    from multihyrl.experiments import make_controller
+
+    banded = dataclasses.replace(R.QUICK, experiments=dataclasses.replace(R.QUICK.experiments, turn_band=0.25))
+    ctx = R.Context(banded, Path("run"))
+    assert ctx.agent("hybrid").endswith(",turn_band=0.25")
+    assert ctx.agent("hybrid:hysteresis=off").endswith("hysteresis=off,turn_band=0.25")
+    compared = dataclasses.replace(banded, experiments=dataclasses.replace(
+        banded.experiments, compare=("hybrid", "authors-hybrid", "normal")))
+    assert R._compare_of(compared) == ("hybrid:turn_band=0.25", "authors-hybrid:turn_band=0.25", "normal")
+    assert make_controller("authors-hybrid:turn_band=0.25").turn_band == 0.25
+    stage = {s.name: s for s in R.STAGES}
+    for name in ("pi0", "critical"):
+        assert R.stage_key(stage[name], R.QUICK, {}) == R.stage_key(stage[name], banded, {})
+    for name in ("fig6", "fig9", "fig8", "random_layouts", "pi_curve", "robustness"):
+        assert R.stage_key(stage[name], R.QUICK, {}) != R.stage_key(stage[name], banded, {}), name
 
 def test_training_stages_with_ready_inputs_are_grouped_side_by_side():
     names = lambda cfg, until=None: [[s.name for s in b] for b in R._batches(cfg, until)]  # noqa: E731

@@ -106,3 +106,30 @@ def test_lambda_changes_only_on_leaving_the_focused_cell():
         if int(lam_new) != int(lam):
             assert not bool(m[0, lam] | m[1, lam])  # left D^fcs_lambda
         q, lam = q_new, lam_new
+
+
+def test_held_heading_error_keeps_the_side_across_the_wrap():
+    """§10.1: a true e_theta of pi - 0.1 under heading noise of +-0.3 is measured on both sides of
+    the wrap; with turn_band 0.5 the policy sees one side only, and the side follows the
+    measured sign again outside the band or within the gate of p*."""
+    from multihyrl.env.dynamics import wrap_angle
+    from multihyrl.hybrid.supervisor import TURN_GATE, held_heading_error
+
+    true = np.pi - 0.1
+    measured = np.asarray(wrap_angle(jnp.asarray([true + (0.3 if k % 2 else -0.3) for k in range(8)])))
+    assert (measured > 0).any() and (measured < 0).any()  # the flip the band removes
+    side, seen = jnp.int32(0), []
+    for e in measured:
+        vector, side = held_heading_error(jnp.asarray([5.0, e], jnp.float32), side, 0.5)
+        seen.append(float(vector[1]))
+    assert all(s > 0 for s in seen) and int(side) == 1
+    assert seen[0] == np.float32(measured[0])  # the first sample picks the side it measures
+    # outside the band the measured value passes and sets the side
+    vector, side = held_heading_error(jnp.asarray([5.0, -1.0], jnp.float32), jnp.int32(1), 0.5)
+    assert float(vector[1]) == -1.0 and int(side) == -1
+    # inside the band, a measurement on the other side becomes side * pi
+    vector, side = held_heading_error(jnp.asarray([5.0, 3.0], jnp.float32), jnp.int32(-1), 0.5)
+    assert float(vector[1]) == np.float32(-np.pi) and int(side) == -1
+    # within the gate of p* nothing is held
+    vector, side = held_heading_error(jnp.asarray([TURN_GATE / 2, 3.0], jnp.float32), jnp.int32(-1), 0.5)
+    assert float(vector[1]) == 3.0 and int(side) == 1

@@ -7,6 +7,7 @@ and the command's settings.
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
@@ -22,34 +23,37 @@ from .sim.ics import for_layout
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
     pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
-    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA` (any part replaced:
-    agent names or files, `sets=authors` for the authors' sets, the jump map variant of
-    `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis, and
-    `band=BETA` for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1)."""
+    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA,turn_band=RAD` (any
+    part replaced: agent names or files, `sets=authors` for the authors' sets, the jump map variant
+    of `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis,
+    `band=BETA` for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1, and
+    `turn_band=RAD` for the heading error's hysteresis band, §10.1, 0 for the paper's supervisor);
+    `authors-hybrid:...` takes the same parts, from the authors' pi_0, pi_1 and sets."""
     from .hybrid.sets import load
-    from .hybrid.supervisor import JUMP_MAPS, HybridController, centre_line_of
+    from .hybrid.supervisor import JUMP_MAPS, TURN_BAND, HybridController, centre_line_of
     from .parsing import number
 
-    if agent == "authors-hybrid":
-        return HybridController(load_policy("authors-pi0"), load_policy("authors-pi1"),
-                                load(ROOT / "authors" / "sets.npz"), name=agent)
-    if agent == "hybrid" or agent.startswith("hybrid:"):
-        parts = {"pi0": "pi0", "pi1": "pi1", "sets": None, "jump": "eq11", "hysteresis": "on", "band": "0"}
+    authors = agent == "authors-hybrid" or agent.startswith("authors-hybrid:")
+    if authors or agent == "hybrid" or agent.startswith("hybrid:"):
+        parts = {"pi0": "authors-pi0" if authors else "pi0", "pi1": "authors-pi1" if authors else "pi1",
+                 "sets": "authors" if authors else None, "jump": "eq11", "hysteresis": "on", "band": "0",
+                 "turn_band": str(TURN_BAND)}
         choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
-        usage = (f"expected hybrid:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},hysteresis=on|off,"
-                 f"band=METRES (any subset)")
+        usage = (f"expected {agent.partition(':')[0]}:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},"
+                 f"hysteresis=on|off,band=METRES,turn_band=RADIANS (any subset)")
         for item in filter(None, agent.partition(":")[2].split(",")):
             key, eq, value = item.partition("=")
             if key not in parts or not eq or not value or (key in choices and value not in choices[key]):
                 raise MultiHyRLError(f"--agent {agent}: {usage}, got '{item}'")
             parts[key] = value
         band = number(parts["band"], f"--agent {agent}: band", minimum=0.0)
+        turn_band = number(parts["turn_band"], f"--agent {agent}: turn_band", minimum=0.0, maximum=math.pi)
         sets = load(ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"])
         sets = sets.with_band(band) if band > 0 else sets
         memoryless = parts["hysteresis"] == "off"
         return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), sets, name=agent,
                                 jump=parts["jump"], hysteresis=not memoryless,
-                                centre_line=centre_line_of(sets) if memoryless else None)
+                                centre_line=centre_line_of(sets) if memoryless else None, turn_band=turn_band)
     return PolicyController(load_policy(agent), name=str(agent))
 
 

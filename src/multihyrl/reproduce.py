@@ -39,6 +39,7 @@ from .config import PAPER, EnvConfig, config_from_dict
 from .errors import MultiHyRLError
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
+from .hybrid.supervisor import TURN_BAND
 from .learning.ppo import PPOConfig
 
 if TYPE_CHECKING:
@@ -89,6 +90,7 @@ class ExperimentsConfig:
     robustness_budgets: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.1, 0.0), (0.2, 0.0))
     robustness_ics: str = "circle:7:20"
     compare: tuple[str, ...] = ("hybrid", "authors-hybrid")
+    turn_band: float = TURN_BAND  # radians: every MultiHyRL agent's turn band (docs/METHOD.md §10.1; 0: the paper's)
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,8 @@ class Context:
         if name == "hybrid" or name.startswith("hybrid:"):
             extra = name.partition(":")[2]
             return (f"hybrid:pi0={self.dir('pi0') / 'agent.npz'},pi1={self.dir('pi1') / 'agent.npz'},"
-                    f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else ""))
+                    f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else "")
+                    + _turn_band_of(self.cfg))
         raise ValueError(name)
 
 
@@ -375,7 +378,7 @@ def run_pi_curve(ctx: Context) -> None:
         return ctx.dir(f"pi{q}") / ("agent.npz" if final else f"snapshots/agent-u{u:05d}.npz")
 
     def agent(pair: tuple[int, int]) -> str:
-        return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}"
+        return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}" + _turn_band_of(ctx.cfg)
 
     pairs = snapshot_pairs(ctx)
     compare = _compare_of(ctx.cfg)
@@ -417,30 +420,44 @@ STAGES: tuple[Stage, ...] = (
           trains=True, budget=lambda c: c.pi1.ppo.n_updates),
     Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
     Stage("fig6", ("normal", "partition", "pi0", "pi1"),
-          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c)), run_fig6, run_fig6.__doc__),
-    Stage("fig9", ("normal", "partition", "pi0", "pi1"), lambda c: (c.seed, c.env, c.experiments.fig9), run_fig9,
-          run_fig9.__doc__),
+          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), c.experiments.turn_band), run_fig6,
+          run_fig6.__doc__),
+    Stage("fig9", ("normal", "partition", "pi0", "pi1"),
+          lambda c: (c.seed, c.env, c.experiments.fig9, c.experiments.turn_band), run_fig9, run_fig9.__doc__),
     Stage("fig8", ("normal", "partition", "pi0", "pi1"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
-                                                          c.experiments.fig8_gif_fps),
+                                                          c.experiments.fig8_gif_fps, c.experiments.turn_band),
           run_fig8, run_fig8.__doc__),
     Stage("random_layouts", ("partition", "pi0", "pi1"),
-          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c)), run_random_layouts,
+          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c), c.experiments.turn_band),
+          run_random_layouts,
           run_random_layouts.__doc__),
     Stage("pi_curve", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates,
-                     _compare_of(c)), run_pi_curve,
+                     _compare_of(c), c.experiments.turn_band), run_pi_curve,
           run_pi_curve.__doc__),
     Stage("robustness", ("normal", "partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
-                     c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c)),
+                     c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c),
+                     c.experiments.turn_band),
           run_robustness, run_robustness.__doc__),
 )
 STAGE_NAMES = tuple(s.name for s in STAGES)
 
 
 def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
-    """The shipped agents run beside the pipeline's (none with another environment than the paper's)."""
-    return cfg.experiments.compare if cfg.env == PAPER else ()
+    """The shipped agents run beside the pipeline's (none with another environment than the paper's),
+    MultiHyRL ones with the configured turn band."""
+    if cfg.env != PAPER:
+        return ()
+    return tuple(name + (_turn_band_of(cfg).replace(",", ":", 1) if name in ("hybrid", "authors-hybrid") else "")
+                 for name in cfg.experiments.compare)
+
+
+def _turn_band_of(cfg: ReproduceConfig) -> str:
+    """The agent-spec part `,turn_band=RAD` of the configured turn band ("" at the package default,
+    which the specs then take; the stages' keys hold the value either way)."""
+    band = cfg.experiments.turn_band
+    return "" if band == TURN_BAND else f",turn_band={band:g}"
 
 
 def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:

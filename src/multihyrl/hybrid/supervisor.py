@@ -12,6 +12,12 @@ One application of G lands in the flow set C (eq. 9) whenever the sets cover the
 (then some D^fcs_l holds p', and M^ext_{0,l} ∪ M^ext_{1,l} = D^fcs_l), so there is at
 most one jump of each variable per sample: no Zeno behaviour. The initial (q, lambda) are
 uniformly random and passed once through G. The input is then pi_q(z + m), held for dt.
+
+Beyond the paper (docs/METHOD.md §10.1), `turn_band` adds a second hysteresis, on the heading
+error: near e_theta = +-pi the wrapped error is discontinuous, so heading noise flips its sign
+from one sample to the next and with it the turn; inside the band |e_theta| > pi - turn_band the
+supervisor keeps the side it last saw (`held_heading_error`). `turn_band = 0` is the paper's
+supervisor exactly.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ class HybridLogic(NamedTuple):
     key: jax.Array  # (B, 2) uint32: PRNG key of Gamma's next choice
     q_switches: jax.Array  # (B,) int32: jumps of q so far
     lambda_switches: jax.Array  # (B,) int32: jumps of lambda so far
+    side: jax.Array  # (B,) int32 in {-1, 0, 1}: the held sign of e_theta (0: none yet; `held_heading_error`)
+    turn_holds: jax.Array  # (B,) int32: samples at which the held side overrode the measured sign
 
 
 JUMP_MAPS = ("eq11", "eq37")
@@ -67,6 +75,34 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
     return q_new, lam_new
 
 
+TURN_BAND = 0.5
+"""The default `turn_band` of the MultiHyRL agents (radians; 0: the paper's supervisor). Chosen on
+random layouts of seeds 6001+ (docs/NOTES.md, "The turn band"): the least failures without a collision."""
+
+
+TURN_GATE = 1.0
+"""Metres: `held_heading_error` acts only farther than this from p* (w_bev / 2, the settle radius)."""
+
+
+def held_heading_error(vector, side, band: float, gate: float = TURN_GATE):
+    """The heading error with hysteresis on its sign (docs/METHOD.md §10.1). vector (..., 2) is
+    [e_p, e_theta] with e_theta wrapped to [-pi, pi); side (...) the held sign (0: none yet).
+
+    The band is |e_theta| > pi - band at e_p > gate; outside it the side follows the measured
+    sign (near p* a position perturbation moves the measured bearing arbitrarily, so a side held
+    there would be the noise's choice). Inside the band the side is kept, and a measured e_theta
+    of the other sign (the same direction seen across the wrap) is replaced by side * pi, the
+    nearest value on the held side. With band > eps_xi, a heading perturbation of at most eps_xi
+    cannot flip the side while the true error is within band - eps_xi of pi.
+    Returns (vector with the held e_theta, the new side)."""
+    e = vector[..., 1]
+    sign = jnp.where(e >= 0, 1, -1).astype(jnp.int32)
+    in_band = (jnp.abs(e) > jnp.pi - band) & (vector[..., 0] > gate)
+    side = jnp.where(in_band & (side != 0), side, sign).astype(jnp.int32)
+    held = jnp.where(sign == side, e, side * jnp.pi).astype(vector.dtype)
+    return vector.at[..., 1].set(held), side
+
+
 def memoryless_mode(sets: Sets, centre_line, layout, setpoint, position, lam, t=0.0):
     """The ablation's q: the side of the partition's centre line y_c (Sec. 4.3) of the perceived
     position in the canonical frame of obstacle lambda: 0 above it (S4's side), 1 below. No
@@ -91,6 +127,8 @@ class HybridController:
     `hysteresis=False` is the ablation: the same policies, sets and focus rule, but q taken at
     every sample from `memoryless_mode` (the side of the centre line), so the overlap of
     M^ext_0 and M^ext_1 no longer holds q; `centre_line` must then be `centre_line_of(sets)`.
+    `turn_band` (radians, 0: off, the paper's supervisor) holds the sign of e_theta near +-pi
+    (`held_heading_error`).
     """
 
     pi0: Policy
@@ -100,6 +138,7 @@ class HybridController:
     jump: str = "eq11"  # JUMP_MAPS
     hysteresis: bool = True
     centre_line: jax.Array | None = None  # (3,) float32, for hysteresis=False
+    turn_band: float = 0.0  # radians: the heading error's hysteresis band (0: off)
 
     def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
@@ -114,8 +153,8 @@ class HybridController:
         if not self.hysteresis:
             q = jax.vmap(lambda p, l: memoryless_mode(self.sets, self.centre_line, layout, setpoint, p, l, t))(
                 position, lam)
-        return HybridLogic(q=q, lam=lam, key=keys[:, 1], q_switches=logic.q_switches + (q != logic.q),
-                           lambda_switches=logic.lambda_switches + (lam != logic.lam))
+        return logic._replace(q=q, lam=lam, key=keys[:, 1], q_switches=logic.q_switches + (q != logic.q),
+                              lambda_switches=logic.lambda_switches + (lam != logic.lam))
 
     def init(self, keys, position, heading, layout, setpoint) -> HybridLogic:
         """Uniformly random (q, lambda), passed once through G (not counted as switches)."""
@@ -125,19 +164,24 @@ class HybridController:
         logic = HybridLogic(q=jax.vmap(lambda k: jax.random.randint(k, (), 0, 2))(k_q).astype(jnp.int32),
                             lam=jax.vmap(lambda k: jax.random.randint(k, (), 0, layout.n_obstacles))(k_l).astype(
                                 jnp.int32),
-                            key=k_next, q_switches=zeros, lambda_switches=zeros)
+                            key=k_next, q_switches=zeros, lambda_switches=zeros, side=zeros, turn_holds=zeros)
         return self._jump(logic, position, 0.0, layout, setpoint)._replace(q_switches=zeros, lambda_switches=zeros)
 
     def act(self, logic: HybridLogic, obs, position, heading, t, layout, setpoint):
         logic = self._jump(logic, position, t, layout, setpoint)
-        a0 = self.pi0.act_batch_last(obs.image_t, obs.vector)
-        a1 = self.pi1.act_batch_last(obs.image_t, obs.vector)
+        vector = obs.vector
+        if self.turn_band > 0:
+            vector, side = held_heading_error(vector, logic.side, self.turn_band)
+            logic = logic._replace(side=side, turn_holds=logic.turn_holds + (vector[:, 1] != obs.vector[:, 1]))
+        a0 = self.pi0.act_batch_last(obs.image_t, vector)
+        a1 = self.pi1.act_batch_last(obs.image_t, vector)
         return jnp.where(logic.q[:, None] == 0, a0, a1), logic
 
     def summary(self, logic: HybridLogic) -> dict:
+        held = {"turn_holds": logic.turn_holds} if self.turn_band > 0 else {}
         return {"q_switches": logic.q_switches, "lambda_switches": logic.lambda_switches,
-                "final_q": logic.q, "final_lambda": logic.lam}
+                "final_q": logic.q, "final_lambda": logic.lam, **held}
 
 
 jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets", "centre_line"],
-                                 meta_fields=["name", "jump", "hysteresis"])
+                                 meta_fields=["name", "jump", "hysteresis", "turn_band"])
