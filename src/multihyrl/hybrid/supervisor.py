@@ -75,9 +75,10 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
     return q_new, lam_new
 
 
-TURN_BAND = 0.5
-"""The default `turn_band` of the MultiHyRL agents (radians; 0: the paper's supervisor). Chosen on
-random layouts of seeds 6001+ (docs/NOTES.md, "The turn band"): the least failures without a collision."""
+TURN_BAND = 0.0
+"""The default `turn_band` of the MultiHyRL agents (radians): 0, the paper's supervisor. 0.5 (chosen
+on the random layouts of seeds 6001+) cuts the failures from starts facing away from p* about 5x,
+but collides in App. C.1 (docs/NOTES.md, "The turn band"), so it is an option, not the default."""
 
 
 TURN_GATE = 1.0
