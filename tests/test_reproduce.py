@@ -34,7 +34,8 @@ def _ran(result):
 
 def test_quick_run_writes_every_stage_with_its_key_and_hashes(quick):
     prov = json.loads((quick / "provenance.json").read_text())
-    assert set(prov["stages"]) == set(R.STAGE_NAMES)
+    enabled = [s.name for s in R.STAGES if R._enabled(s, R.QUICK)]
+    assert set(prov["stages"]) == set(enabled) == set(R.STAGE_NAMES) - {"select"}  # one PPO seed: no selection
     assert prov["config"] == R.QUICK.to_json()
     assert prov["format"] == R.FORMAT and prov["machine"]["cpus"] >= 1
     for name, stage in prov["stages"].items():
@@ -46,7 +47,7 @@ def test_quick_run_writes_every_stage_with_its_key_and_hashes(quick):
     partition = json.loads((quick / "partition" / "stage.json").read_text())
     assert prov["stages"]["pi0"]["inputs"] == {"partition": R.outputs_digest(partition)}
     report = (quick / "report.md").read_text()
-    for name in R.STAGE_NAMES:
+    for name in enabled:
         assert f"## {name}" in report
 
 
@@ -152,7 +153,50 @@ def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_onl
     for name in ("fig6", "fig9", "fig8", "random_layouts", "pi_curve", "robustness"):
         assert R.stage_key(stage[name], R.QUICK, {}) != R.stage_key(stage[name], banded, {}), name
 
-def test_training_stages_with_ready_inputs_are_grouped_side_by_side():
+def test_pi_seeds_and_the_selection_rule():
+    cfg = dataclasses.replace(R.QUICK, seed=5, pi_seeds=3)
+    assert R.pi_seeds(cfg, 0) == (5, 7, 9) and R.pi_seeds(cfg, 1) == (6, 8, 10)
+    ctx = R.Context(cfg, Path("run"))
+    assert R.pi_dir(ctx, 0, 5) == Path("run/pi0") and R.pi_dir(ctx, 1, 8) == Path("run/pi1/seed-8")
+    rows = [{"pi0_seed": 0, "pi1_seed": 1, "failures": 3, "collision": 1},
+            {"pi0_seed": 2, "pi1_seed": 1, "failures": 9, "collision": 0},
+            {"pi0_seed": 0, "pi1_seed": 3, "failures": 9, "collision": 0}]
+    assert R.selection_rule(rows) == rows[2]  # no collision first, then failures, then the lowest seeds
+    stage = {s.name: s for s in R.STAGES}
+    # one seed keeps the pi stages' keys of before; more seeds change them and enable `select`
+    assert R._seeds_key(R.QUICK) == () and R._seeds_key(cfg) == (3,)
+    assert R.stage_key(stage["pi0"], R.QUICK, {}) != R.stage_key(stage["pi0"], cfg, {})
+    assert not R._enabled(stage["select"], R.QUICK) and R._enabled(stage["select"], cfg)
+    with pytest.raises(MultiHyRLError, match="pi_seeds must be at least 1"):
+        R.reproduce(Path("unused"), dataclasses.replace(R.QUICK, pi_seeds=0), log=_quiet)
+
+
+def test_select_scores_every_pair_and_hands_the_chosen_one_downstream(quick, tmp_path):
+    """`select` on a copy of the quick run whose second seeds are copies of the first (their
+    trainings are the pi stages' and tested there): every pair on both harnesses, the rule's pick
+    copied to select/, and `Context.agent` pointing at it."""
+    import shutil
+
+    sha = R.file_sha256
+    copy = tmp_path / "select"
+    shutil.copytree(quick, copy)
+    cfg = dataclasses.replace(R.QUICK, pi_seeds=2, selection=R.SelectionConfig(
+        layouts=R.RandomLayoutsConfig(n_layouts=1, first_seed=6001, ics="circle:7:2"),
+        away_ics="circle:7:2:0:3.141592653589793"))
+    ctx = R.Context(cfg, copy, progress=False)
+    for q, seed in ((0, 2), (1, 3)):
+        R.pi_dir(ctx, q, seed).mkdir()
+        for name in ("agent.npz", "agent.json"):
+            shutil.copy2(copy / f"pi{q}" / name, R.pi_dir(ctx, q, seed) / name)
+    ctx.dir("select").mkdir()
+    R.run_select(ctx)
+    doc = json.loads((copy / "select" / "selection.json").read_text())
+    assert [(r["pi0_seed"], r["pi1_seed"]) for r in doc["rows"]] == [(0, 1), (0, 3), (2, 1), (2, 3)]
+    assert all(r["facing_failures"] + r["away_failures"] == r["failures"] for r in doc["rows"])
+    assert doc["chosen"] == R.selection_rule(doc["rows"])
+    for q, key in ((0, "pi0_seed"), (1, "pi1_seed")):
+        assert sha(copy / "select" / f"pi{q}" / "agent.npz") == sha(R.pi_dir(ctx, q, doc["chosen"][key]) / "agent.npz")
+    assert ctx.agent("hybrid").startswith(f"hybrid:pi0={copy / 'select' / 'pi0' / 'agent.npz'},")
     names = lambda cfg, until=None: [[s.name for s in b] for b in R._batches(cfg, until)]  # noqa: E731
     groups = names(R.QUICK)
     assert ["pi0", "pi1"] in groups and ["normal"] in groups  # normal's successors read its output

@@ -1,6 +1,6 @@
 """`multihyrl reproduce`: MultiHyRL from nothing, as a chain of cached, resumable stages.
 
-normal -> check -> critical -> partition -> pi0, pi1 -> experiments -> report (docs/METHOD.md §17).
+normal -> check -> critical -> partition -> pi0, pi1 [-> select] -> experiments -> report (docs/METHOD.md §17).
 
 Every stage writes into its own folder `DIR/<stage>/` and finishes with `DIR/<stage>/stage.json`:
 the stage's *key* (the SHA-256 of its configuration, the hashes of its inputs' outputs and the
@@ -16,7 +16,9 @@ checkpoint, as the authors' two-stage training does, to the bits a single run wo
 One `ReproduceConfig` holds every stage's settings, the environment's constants included
 (`env`: the obstacle radius, the image size, the reward weights ...), and is read from a TOML
 or JSON file of its fields (`load_config`). Seeds: the normal agent, Algorithm 1 and pi_0 use
-`seed`, pi_1 uses `seed + 1`.
+`seed`, pi_1 uses `seed + 1`; with `pi_seeds` = K > 1 each pi stage trains K seeds (pi_0: seed,
+seed + 2, ...; pi_1: seed + 1, seed + 3, ...) and the `select` stage picks the pair by a fixed rule
+on random layouts of their own seeds (`run_select`).
 """
 
 from __future__ import annotations
@@ -72,6 +74,16 @@ class RandomLayoutsConfig:
 
 
 @dataclass(frozen=True)
+class SelectionConfig:
+    """The `select` stage (`pi_seeds` > 1): every (pi_0, pi_1) pair of the pi stages' seeds on
+    `layouts` (random layouts used for this choice only) from starts facing p* (`layouts.ics`) and
+    from `away_ics` (the same starts facing away; "" for none)."""
+
+    layouts: RandomLayoutsConfig = field(default_factory=lambda: RandomLayoutsConfig(first_seed=6001))
+    away_ics: str = "circle:7:40:0:3.141592653589793"
+
+
+@dataclass(frozen=True)
 class ExperimentsConfig:
     """What the experiment stages run; `compare` are shipped agents evaluated beside the
     pipeline's MultiHyRL (only meaningful with the paper's environment)."""
@@ -109,6 +121,8 @@ class ReproduceConfig:
     partition: PartitionConfig = field(default_factory=PartitionConfig)
     pi0: HybridTraining = field(default_factory=HybridTraining)
     pi1: HybridTraining = field(default_factory=HybridTraining)
+    pi_seeds: int = 1  # PPO seeds per pi_q; more than 1 adds the `select` stage
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
     experiments: ExperimentsConfig = field(default_factory=ExperimentsConfig)
 
     def to_json(self) -> dict:
@@ -218,16 +232,17 @@ class Context:
             return str(self.dir("normal") / "agent.npz")
         if name == "hybrid" or name.startswith("hybrid:"):
             extra = name.partition(":")[2]
-            return (f"hybrid:pi0={self.dir('pi0') / 'agent.npz'},pi1={self.dir('pi1') / 'agent.npz'},"
+            pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1 else self.dir(f"pi{q}") for q in (0, 1)}
+            return (f"hybrid:pi0={pi[0] / 'agent.npz'},pi1={pi[1] / 'agent.npz'},"
                     f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else "")
                     + _turn_band_of(self.cfg))
         raise ValueError(name)
 
 
-def _train(ctx: Context, name: str, cfg: PPOConfig, seed: int, **kwargs) -> None:
+def _train(ctx: Context, name: str, cfg: PPOConfig, seed: int, here: Path | None = None, **kwargs) -> None:
     from .learning.train import run_training
 
-    here = ctx.dir(name)
+    here = ctx.dir(name) if here is None else here
     run_training(cfg, seed, here, resume=(here / "checkpoint" / "run.json").exists(), progress=ctx.progress,
                  checkpoint_every=ctx.cfg.checkpoint_every, name=name, command="multihyrl reproduce",
                  stop=ctx.stop, **kwargs)
@@ -276,8 +291,20 @@ def run_partition(ctx: Context) -> None:
               command="multihyrl reproduce", wall_s=round(built["stats"]["seconds"], 1))
 
 
+def pi_seeds(cfg: ReproduceConfig, q: int) -> tuple[int, ...]:
+    """The PPO seeds of pi_q: seed + q, then every second one, `pi_seeds` in all."""
+    return tuple(cfg.seed + q + 2 * k for k in range(cfg.pi_seeds))
+
+
+def pi_dir(ctx: Context, q: int, seed: int) -> Path:
+    """Where the pi_q of `seed` trains: `piQ/` for the first seed (so `pi_seeds` = 1 is the chain
+    without selection), `piQ/seed-S/` for the others."""
+    return ctx.dir(f"pi{q}") if seed == ctx.cfg.seed + q else ctx.dir(f"pi{q}") / f"seed-{seed}"
+
+
 def _run_pi(ctx: Context, q: int) -> None:
-    """Sec. 4.4: pi_q from a fresh init on the canonical setting restricted to M^ext_q."""
+    """Sec. 4.4: pi_q from a fresh init on the canonical setting restricted to M^ext_q (one
+    training per seed of `pi_seeds`, in turn)."""
     from .hybrid.policies import set_task
     from .hybrid.sets import load, read_sets_sidecar
 
@@ -286,10 +313,55 @@ def _run_pi(ctx: Context, q: int) -> None:
     sets = ctx.dir("partition") / "sets.npz"
     task = set_task(load(sets), q, cfg.env, layout=ctx.canonical,
                     critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier)
-    _train(ctx, f"pi{q}", cfg, ctx.cfg.seed + q, task=task, snapshot_every=training.snapshot_every,
-           extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
-                       "critical_start_fraction": training.critical_start_fraction,
-                       "sets_sha256": read_sets_sidecar(sets)["sha256"]})
+    for seed in pi_seeds(ctx.cfg, q):
+        _train(ctx, f"pi{q}", cfg, seed, here=pi_dir(ctx, q, seed), task=task, snapshot_every=training.snapshot_every,
+               extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
+                           "critical_start_fraction": training.critical_start_fraction,
+                           "sets_sha256": read_sets_sidecar(sets)["sha256"]})
+
+
+def selection_rule(rows: list[dict]) -> dict:
+    """The `select` stage's rule over rows {pi0_seed, pi1_seed, collision, failures} (summed over
+    its harnesses): pairs without a collision first, then the fewest failures, then the lowest
+    seeds. Fixed before any result: collisions are never traded for fewer stalls."""
+    return min(rows, key=lambda r: (r["collision"] > 0, r["failures"], r["pi0_seed"], r["pi1_seed"]))
+
+
+def run_select(ctx: Context) -> None:
+    """With `pi_seeds` > 1: every (pi_0, pi_1) pair of the pi stages' seeds on the `selection`
+    layouts, facing p* and facing away; `selection_rule` picks one, copied to `select/pi0/`, `select/pi1/`."""
+    from .report import markdown_table, write_json
+
+    sel = ctx.cfg.selection
+    sets = ctx.dir("partition") / "sets.npz"
+    pairs = [(s0, s1) for s0 in pi_seeds(ctx.cfg, 0) for s1 in pi_seeds(ctx.cfg, 1)]
+
+    def agent(pair: tuple[int, int]) -> str:
+        return (f"hybrid:pi0={pi_dir(ctx, 0, pair[0]) / 'agent.npz'},pi1={pi_dir(ctx, 1, pair[1]) / 'agent.npz'},"
+                f"sets={sets}" + _turn_band_of(ctx.cfg))
+
+    harnesses = {"facing": sel.layouts, **({"away": dataclasses.replace(sel.layouts, ics=sel.away_ics)}
+                                            if sel.away_ics else {})}
+    totals = {h: _random_layouts(ctx, ctx.dir("select") / h, tuple(agent(p) for p in pairs), r)["totals"]
+              for h, r in harnesses.items()}
+    rows = []
+    for pair in pairs:
+        per = {h: totals[h][agent(pair)] for h in harnesses}
+        rows.append({"pi0_seed": pair[0], "pi1_seed": pair[1],
+                     "failures": sum(t["failures"] for t in per.values()),
+                     "collision": sum(t["collision"] for t in per.values()),
+                     **{f"{h}_{k}": t[k] for h, t in per.items() for k in ("failures", "collision",
+                                                                          "failures_without_noise")}})
+    chosen = selection_rule(rows)
+    here = ctx.dir("select")
+    for q, seed in ((0, chosen["pi0_seed"]), (1, chosen["pi1_seed"])):
+        (here / f"pi{q}").mkdir(exist_ok=True)
+        for name in ("agent.npz", "agent.json"):
+            shutil.copy2(pi_dir(ctx, q, seed) / name, here / f"pi{q}" / name)
+    write_json({"harnesses": {h: dataclasses.asdict(r) for h, r in harnesses.items()}, "rows": rows,
+                "chosen": chosen, "rule": selection_rule.__doc__.split(":", 1)[1].strip()}, here / "selection.json")
+    (here / "selection.md").write_text(markdown_table(rows) + f"\n\nChosen: pi_0 seed {chosen['pi0_seed']}, "
+                                       f"pi_1 seed {chosen['pi1_seed']}.\n")
 
 
 def _grid(ctx: Context, stage: str, agents: list[str], layout_names: list[str], noise, seed: int, stem: str,
@@ -332,18 +404,18 @@ def run_fig8(ctx: Context) -> None:
                 progress=ctx.progress, env=ctx.eval_env, cfg=moving.MovingConfig(gif_fps=x.fig8_gif_fps))
 
 
-def _random_layouts(ctx: Context, stage: str, agents: tuple[str, ...], r: RandomLayoutsConfig) -> dict:
-    """`experiments.random_layouts` for `agents` on the layouts `r` draws, into the stage's folder."""
+def _random_layouts(ctx: Context, here: Path, agents: tuple[str, ...], r: RandomLayoutsConfig) -> dict:
+    """`experiments.random_layouts` for `agents` on the layouts `r` draws, into `here`."""
     from .experiments import random_layouts
 
-    return random_layouts(ctx.dir(stage), agents, seed=ctx.cfg.seed, progress=ctx.progress, n_layouts=r.n_layouts,
+    return random_layouts(here, agents, seed=ctx.cfg.seed, progress=ctx.progress, n_layouts=r.n_layouts,
                           first_seed=r.first_seed, obstacles=(r.min_obstacles, r.max_obstacles), within=r.within,
                           ics=r.ics, env=ctx.eval_env)
 
 
 def run_random_layouts(ctx: Context) -> None:
     """Fresh random layouts under the paper's four noise settings (`experiments.random_layouts`)."""
-    _random_layouts(ctx, "random_layouts", (ctx.agent("hybrid"), *_compare_of(ctx.cfg)),
+    _random_layouts(ctx, ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)),
                     ctx.cfg.experiments.random_layouts)
 
 
@@ -382,7 +454,7 @@ def run_pi_curve(ctx: Context) -> None:
 
     pairs = snapshot_pairs(ctx)
     compare = _compare_of(ctx.cfg)
-    totals = _random_layouts(ctx, "pi_curve", (*(agent(p) for p in pairs), *compare), r)["totals"]
+    totals = _random_layouts(ctx, ctx.dir("pi_curve"), (*(agent(p) for p in pairs), *compare), r)["totals"]
     rows = [{"pi0_update": u0, "pi1_update": u1, "steps": u0 * ctx.cfg.pi0.ppo.rollout_size,
              **totals[agent((u0, u1))]} for u0, u1 in pairs]
     references = [{"agent": name, **totals[name]} for name in compare]
@@ -414,20 +486,22 @@ STAGES: tuple[Stage, ...] = (
     Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical), run_critical, run_critical.__doc__),
     Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition), run_partition,
           run_partition.__doc__),
-    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0), lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__,
-          trains=True, budget=lambda c: c.pi0.ppo.n_updates),
-    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1), lambda ctx: _run_pi(ctx, 1), _run_pi.__doc__,
-          trains=True, budget=lambda c: c.pi1.ppo.n_updates),
+    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0, *_seeds_key(c)), lambda ctx: _run_pi(ctx, 0),
+          _run_pi.__doc__, trains=True, budget=lambda c: c.pi0.ppo.n_updates),
+    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1, *_seeds_key(c)), lambda ctx: _run_pi(ctx, 1),
+          _run_pi.__doc__, trains=True, budget=lambda c: c.pi1.ppo.n_updates),
+    Stage("select", ("partition", "pi0", "pi1"),
+          lambda c: (c.seed, c.env, c.pi_seeds, c.selection, c.experiments.turn_band), run_select, run_select.__doc__),
     Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
-    Stage("fig6", ("normal", "partition", "pi0", "pi1"),
+    Stage("fig6", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), c.experiments.turn_band), run_fig6,
           run_fig6.__doc__),
-    Stage("fig9", ("normal", "partition", "pi0", "pi1"),
+    Stage("fig9", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.fig9, c.experiments.turn_band), run_fig9, run_fig9.__doc__),
-    Stage("fig8", ("normal", "partition", "pi0", "pi1"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
+    Stage("fig8", ("normal", "partition", "pi0", "pi1", "select"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
                                                           c.experiments.fig8_gif_fps, c.experiments.turn_band),
           run_fig8, run_fig8.__doc__),
-    Stage("random_layouts", ("partition", "pi0", "pi1"),
+    Stage("random_layouts", ("partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c), c.experiments.turn_band),
           run_random_layouts,
           run_random_layouts.__doc__),
@@ -435,13 +509,18 @@ STAGES: tuple[Stage, ...] = (
           lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates,
                      _compare_of(c), c.experiments.turn_band), run_pi_curve,
           run_pi_curve.__doc__),
-    Stage("robustness", ("normal", "partition", "pi0", "pi1"),
+    Stage("robustness", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
                      c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c),
                      c.experiments.turn_band),
           run_robustness, run_robustness.__doc__),
 )
 STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def _seeds_key(cfg: ReproduceConfig) -> tuple[int, ...]:
+    """`pi_seeds` in a pi stage's key when it adds seeds (so one seed keeps the keys of before)."""
+    return (cfg.pi_seeds,) if cfg.pi_seeds > 1 else ()
 
 
 def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
@@ -463,6 +542,7 @@ def _turn_band_of(cfg: ReproduceConfig) -> str:
 def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:
     x = cfg.experiments
     return {"fig3": x.fig3, "fig9": x.fig9, "fig8": x.fig8_runs > 0, "fig6": bool(x.fig6_seeds),
+            "select": cfg.pi_seeds > 1,
             "random_layouts": x.random_layouts.n_layouts > 0, "pi_curve": x.pi_curve.n_layouts > 0,
             }.get(stage.name, True)
 
@@ -650,7 +730,10 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", cfg.to_json())
+    if cfg.pi_seeds < 1:
+        raise MultiHyRLError(f"pi_seeds must be at least 1 (got {cfg.pi_seeds})")
     ctx = Context(cfg, out, progress)
+    by_name = {s.name: s for s in STAGES}
     digests: dict[str, str] = {}
     records: dict[str, dict] = {}
     forced: set[str] = set()
@@ -659,7 +742,7 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
         jobs = []
         for stage in batch:
             force = stage.name == start_from or any(i in forced for i in stage.inputs)
-            inputs = {i: digests[i] for i in stage.inputs}
+            inputs = {i: digests[i] for i in stage.inputs if i in digests or _enabled(by_name[i], cfg)}
             jobs.append(StageJob(stage, stage_key(stage, cfg, inputs), force,
                                  stage_key(stage, cfg, inputs, budget=False) if stage.budget else ""))
             log(f"[reproduce] {stage.name}: {stage.doc.splitlines()[0]}")
@@ -696,7 +779,7 @@ def write_provenance(out: Path, cfg: ReproduceConfig, records: dict[str, dict], 
            "machine": {"platform": platform.platform(), "python": platform.python_version(),
                        "cpus": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]},
            "seconds": round(seconds, 1),
-           "stages": {name: {"inputs": {i: outputs_digest(records[i]) for i in by_name[name].inputs},
+           "stages": {name: {"inputs": {i: outputs_digest(records[i]) for i in by_name[name].inputs if i in records},
                              "side_by_side": r.get("side_by_side", []),
                              **{k: r[k] for k in ("key", "seconds", "ran", "resumed", "finished", "outputs")}}
                       for name, r in records.items()}}

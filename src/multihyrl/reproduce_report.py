@@ -18,6 +18,7 @@ PAPER_CLAIMS = {
     "fig9": "MultiHyRL reaches p* for radii 0.4-0.9 with the sets of radius 0.5 (App. C.2)",
     "fig8": "MultiHyRL tracks the switching set point past moving obstacles under noise (App. C.1)",
     "random_layouts": "not in the paper (layouts nobody tuned on)",
+    "select": "not in the paper (a fixed rule among PPO seeds, on random layouts of its own seeds)",
     "pi_curve": "not in the paper (MultiHyRL from pi_q's snapshots along training, random layouts of other seeds)",
     "robustness": "not in the paper (adaptive attacks, docs/METHOD.md §15)",
 }
@@ -62,6 +63,10 @@ def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = Tru
     return lines
 
 
+def _selection_rule(out: Path) -> str:
+    return (_read(out / "select" / "selection.json") or {}).get("rule", "(no selection.json)")
+
+
 def stages_wall_time(records: dict[str, dict]) -> float:
     """The stages' wall time: each group run side by side counts by its longest stage."""
     groups: dict[frozenset, float] = {}
@@ -90,6 +95,9 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
         "partition": lambda: [f"`{json.dumps((_read(out / 'partition' / 'sets.json') or {}).get('stats'))}`", ""],
         "pi0": lambda: [_image(out, out / "pi0" / "curve.png", "pi_0's training curve"), ""],
         "pi1": lambda: [_image(out, out / "pi1" / "curve.png", "pi_1's training curve"), ""],
+        "select": lambda: [f"The pair among the pi stages' seeds; rule: {_selection_rule(out)}", "",
+                           *([(out / "select" / "selection.md").read_text(), ""]
+                             if (out / "select" / "selection.md").exists() else [])],
         "fig3": lambda: _grid_section(out, "fig3", ["fig3"]),
         "fig6": lambda: _grid_section(out, "fig6", [f"fig6-seed{s}" for s in cfg.experiments.fig6_seeds]),
         "fig9": lambda: _grid_section(out, "fig9", ["fig9"]),
@@ -114,7 +122,8 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
 
 EXPORTED_ARTEFACTS = ("normal/agent.npz", "normal/agent.json", "critical/critical_points.npz",
                       "critical/critical_points.json", "partition/sets.npz", "partition/sets.json",
-                      "pi0/agent.npz", "pi0/agent.json", "pi1/agent.npz", "pi1/agent.json")
+                      "pi0/agent.npz", "pi0/agent.json", "pi1/agent.npz", "pi1/agent.json",
+                      "select/pi0/agent.npz", "select/pi0/agent.json", "select/pi1/agent.npz", "select/pi1/agent.json")
 """The run's agents, critical points and sets, copied with its report (`export_report`)."""
 
 _LINK = re.compile(r"\]\(([^)\s]+)\)")
