@@ -158,10 +158,11 @@ def test_pi_seeds_and_the_selection_rule():
     assert R.pi_seeds(cfg, 0) == (5, 7, 9) and R.pi_seeds(cfg, 1) == (6, 8, 10)
     ctx = R.Context(cfg, Path("run"))
     assert R.pi_dir(ctx, 0, 5) == Path("run/pi0") and R.pi_dir(ctx, 1, 8) == Path("run/pi1/seed-8")
-    rows = [{"pi0_seed": 0, "pi1_seed": 1, "failures": 3, "collision": 1},
-            {"pi0_seed": 2, "pi1_seed": 1, "failures": 9, "collision": 0},
-            {"pi0_seed": 0, "pi1_seed": 3, "failures": 9, "collision": 0}]
-    assert R.selection_rule(rows) == rows[2]  # no collision first, then failures, then the lowest seeds
+    rows = [{"pi0_seed": 0, "pi1_seed": 1, "facing_failures": 3, "collision": 1},
+            {"pi0_seed": 2, "pi1_seed": 1, "facing_failures": 9, "collision": 0},
+            {"pi0_seed": 0, "pi1_seed": 3, "facing_failures": 9, "collision": 0},
+            {"pi0_seed": 0, "pi1_seed": 5, "facing_failures": 12, "collision": 0}]
+    assert R.selection_rule(rows) == rows[2]  # no collision first, then failures facing p*, then the lowest seeds
     stage = {s.name: s for s in R.STAGES}
     # one seed keeps the pi stages' keys of before; more seeds change them and enable `select`
     assert R._seeds_key(R.QUICK) == () and R._seeds_key(cfg) == (3,)

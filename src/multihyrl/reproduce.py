@@ -321,15 +321,18 @@ def _run_pi(ctx: Context, q: int) -> None:
 
 
 def selection_rule(rows: list[dict]) -> dict:
-    """The `select` stage's rule over rows {pi0_seed, pi1_seed, collision, failures} (summed over
-    its harnesses): pairs without a collision first, then the fewest failures, then the lowest
-    seeds. Fixed before any result: collisions are never traded for fewer stalls."""
-    return min(rows, key=lambda r: (r["collision"] > 0, r["failures"], r["pi0_seed"], r["pi1_seed"]))
+    """The `select` stage's rule over rows {pi0_seed, pi1_seed, collision, facing_failures}
+    (collisions summed over both harnesses): pairs without a collision first, then the fewest
+    failures from the starts facing p*, then the lowest seeds. Collisions are never traded for
+    fewer stalls; the starts facing away only screen for collisions, since most of their failures
+    are runs that have not turned round within the horizon (docs/NOTES.md, "Other PPO seeds")."""
+    return min(rows, key=lambda r: (r["collision"] > 0, r["facing_failures"], r["pi0_seed"], r["pi1_seed"]))
 
 
 def run_select(ctx: Context) -> None:
     """With `pi_seeds` > 1: every (pi_0, pi_1) pair of the pi stages' seeds on the `selection`
-    layouts, facing p* and facing away; `selection_rule` picks one, copied to `select/pi0/`, `select/pi1/`."""
+    layouts, facing p* and facing away (with `away_ics`); `selection_rule` picks one, copied to
+    `select/pi0/`, `select/pi1/`."""
     from .report import markdown_table, write_json
 
     sel = ctx.cfg.selection
@@ -341,7 +344,7 @@ def run_select(ctx: Context) -> None:
                 f"sets={sets}" + _turn_band_of(ctx.cfg))
 
     harnesses = {"facing": sel.layouts, **({"away": dataclasses.replace(sel.layouts, ics=sel.away_ics)}
-                                            if sel.away_ics else {})}
+                                            if sel.away_ics else {})}  # "facing" first: the rule reads it
     totals = {h: _random_layouts(ctx, ctx.dir("select") / h, tuple(agent(p) for p in pairs), r)["totals"]
               for h, r in harnesses.items()}
     rows = []
