@@ -293,8 +293,10 @@ def test_export_copies_the_report_with_everything_it_links_to(quick, tmp_path):
     assert any(p.suffix == ".png" for p in linked) and any(p.suffix == ".md" for p in linked)
     for path in linked:  # every link of the copy resolves inside the copy
         assert (dest / path.relative_to(quick.resolve())).is_file()
-    for name in ("report.md", "config.json", "provenance.json", *EXPORTED_ARTEFACTS):
+    chosen = [name for name in EXPORTED_ARTEFACTS if name.startswith("select/")]  # only with pi_seeds > 1
+    for name in ("report.md", "config.json", "provenance.json", *set(EXPORTED_ARTEFACTS) - set(chosen)):
         assert (dest / name).read_bytes() == (quick / name).read_bytes()
+    assert chosen and not any((dest / name).exists() for name in chosen)
     assert not list(dest.rglob("checkpoint"))
     with pytest.raises(FileNotFoundError, match="no report"):
         export_report(tmp_path / "nothing", dest)
