@@ -320,6 +320,10 @@ def _run_pi(ctx: Context, q: int) -> None:
                            "sets_sha256": read_sets_sidecar(sets)["sha256"]})
 
 
+SELECTION_RULE = "no collision from either start set, then the fewest failures facing p*, then the lowest seeds"
+"""`selection_rule` in words, as `select/selection.json` records it."""
+
+
 def selection_rule(rows: list[dict]) -> dict:
     """The `select` stage's rule over rows {pi0_seed, pi1_seed, collision, facing_failures}
     (collisions summed over both harnesses): pairs without a collision first, then the fewest
@@ -362,7 +366,7 @@ def run_select(ctx: Context) -> None:
         for name in ("agent.npz", "agent.json"):
             shutil.copy2(pi_dir(ctx, q, seed) / name, here / f"pi{q}" / name)
     write_json({"harnesses": {h: dataclasses.asdict(r) for h, r in harnesses.items()}, "rows": rows,
-                "chosen": chosen, "rule": selection_rule.__doc__.split(":", 1)[1].strip()}, here / "selection.json")
+                "chosen": chosen, "rule": SELECTION_RULE}, here / "selection.json")
     (here / "selection.md").write_text(markdown_table(rows) + f"\n\nChosen: pi_0 seed {chosen['pi0_seed']}, "
                                        f"pi_1 seed {chosen['pi1_seed']}.\n")
 
