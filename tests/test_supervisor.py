@@ -115,21 +115,40 @@ def test_held_heading_error_keeps_the_side_across_the_wrap():
     from multihyrl.env.dynamics import wrap_angle
     from multihyrl.hybrid.supervisor import TURN_GATE, held_heading_error
 
+    zero = jnp.int32(0)
     true = np.pi - 0.1
     measured = np.asarray(wrap_angle(jnp.asarray([true + (0.3 if k % 2 else -0.3) for k in range(8)])))
     assert (measured > 0).any() and (measured < 0).any()  # the flip the band removes
-    side, seen = jnp.int32(0), []
+    side, against, seen = zero, zero, []
     for e in measured:
-        vector, side = held_heading_error(jnp.asarray([5.0, e], jnp.float32), side, 0.5)
+        vector, side, against = held_heading_error(jnp.asarray([5.0, e], jnp.float32), side, against, 0.5)
         seen.append(float(vector[1]))
     assert all(s > 0 for s in seen) and int(side) == 1
     assert seen[0] == np.float32(measured[0])  # the first sample picks the side it measures
     # outside the band the measured value passes and sets the side
-    vector, side = held_heading_error(jnp.asarray([5.0, -1.0], jnp.float32), jnp.int32(1), 0.5)
+    vector, side, _ = held_heading_error(jnp.asarray([5.0, -1.0], jnp.float32), jnp.int32(1), zero, 0.5)
     assert float(vector[1]) == -1.0 and int(side) == -1
     # inside the band, a measurement on the other side becomes side * pi
-    vector, side = held_heading_error(jnp.asarray([5.0, 3.0], jnp.float32), jnp.int32(-1), 0.5)
+    vector, side, _ = held_heading_error(jnp.asarray([5.0, 3.0], jnp.float32), jnp.int32(-1), zero, 0.5)
     assert float(vector[1]) == np.float32(-np.pi) and int(side) == -1
     # within the gate of p* nothing is held
-    vector, side = held_heading_error(jnp.asarray([TURN_GATE / 2, 3.0], jnp.float32), jnp.int32(-1), 0.5)
+    vector, side, _ = held_heading_error(jnp.asarray([TURN_GATE / 2, 3.0], jnp.float32), jnp.int32(-1), zero, 0.5)
     assert float(vector[1]) == 3.0 and int(side) == 1
+
+
+def test_a_held_side_gives_way_to_a_crossing_that_stays():
+    """§10.1: a vehicle that itself carries e_theta across the wrap (the reading stays on the
+    other side) gets the measured side back after TURN_SETTLE samples; a reading that flips
+    back before then (chatter) never moves the side."""
+    from multihyrl.hybrid.supervisor import TURN_SETTLE, held_heading_error
+
+    side, against = jnp.int32(1), jnp.int32(0)
+    for k in range(TURN_SETTLE):
+        vector, side, against = held_heading_error(jnp.asarray([5.0, -3.0], jnp.float32), side, against, 0.5)
+        assert int(side) == (1 if k < TURN_SETTLE - 1 else -1)
+    assert float(vector[1]) == np.float32(-3.0) and int(against) == 0
+    side, against = jnp.int32(1), jnp.int32(0)
+    for k in range(4 * TURN_SETTLE):  # the other side for TURN_SETTLE - 1 samples, then back, again and again
+        e = -3.0 if k % TURN_SETTLE else 3.0
+        vector, side, against = held_heading_error(jnp.asarray([5.0, e], jnp.float32), side, against, 0.5)
+        assert int(side) == 1 and float(vector[1]) > 0

@@ -44,6 +44,7 @@ class HybridLogic(NamedTuple):
     lambda_switches: jax.Array  # (B,) int32: jumps of lambda so far
     side: jax.Array  # (B,) int32 in {-1, 0, 1}: the held sign of e_theta (0: none yet; `held_heading_error`)
     turn_holds: jax.Array  # (B,) int32: samples at which the held side overrode the measured sign
+    against: jax.Array  # (B,) int32: consecutive samples measured on the other side of the held one
 
 
 JUMP_MAPS = ("eq11", "eq37")
@@ -78,30 +79,41 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
 TURN_BAND = 0.0
 """The default `turn_band` of the MultiHyRL agents (radians): 0, the paper's supervisor. 0.5 (chosen
 on the random layouts of seeds 6001+) cuts the failures from starts facing away from p* about 5x,
-but collides in App. C.1 (docs/NOTES.md, "The turn band"), so it is an option, not the default."""
+but costs App. C.1 17 of 1,200 arrivals without noise and has one collision on the reported random
+layouts where 0 has none (docs/NOTES.md, "The turn band"), so it is an option, not the default."""
 
 
 TURN_GATE = 1.0
 """Metres: `held_heading_error` acts only farther than this from p* (w_bev / 2, the settle radius)."""
 
 
-def held_heading_error(vector, side, band: float, gate: float = TURN_GATE):
+TURN_SETTLE = 3
+"""Samples: a held side gives way after this many consecutive measurements of the other sign
+(0.15 s): a crossing of the wrap that stays is the vehicle's own; chatter flips back sooner."""
+
+
+def held_heading_error(vector, side, against, band: float, gate: float = TURN_GATE, settle: int = TURN_SETTLE):
     """The heading error with hysteresis on its sign (docs/METHOD.md §10.1). vector (..., 2) is
-    [e_p, e_theta] with e_theta wrapped to [-pi, pi); side (...) the held sign (0: none yet).
+    [e_p, e_theta] with e_theta wrapped to [-pi, pi); side (...) the held sign (0: none yet);
+    against (...) how many samples running it has been measured on the other side.
 
     The band is |e_theta| > pi - band at e_p > gate; outside it the side follows the measured
     sign (near p* a position perturbation moves the measured bearing arbitrarily, so a side held
     there would be the noise's choice). Inside the band the side is kept, and a measured e_theta
     of the other sign (the same direction seen across the wrap) is replaced by side * pi, the
-    nearest value on the held side. With band > eps_xi, a heading perturbation of at most eps_xi
-    cannot flip the side while the true error is within band - eps_xi of pi.
-    Returns (vector with the held e_theta, the new side)."""
+    nearest value on the held side, until it has been measured on the other side `settle`
+    samples running: then the vehicle itself has crossed the wrap, and the side follows. With
+    band > eps_xi, a heading perturbation of at most eps_xi cannot flip the side while the true
+    error is within band - eps_xi of pi, unless it keeps the reading across the wrap `settle`
+    samples running. Returns (vector with the held e_theta, the new side, the new count)."""
     e = vector[..., 1]
     sign = jnp.where(e >= 0, 1, -1).astype(jnp.int32)
     in_band = (jnp.abs(e) > jnp.pi - band) & (vector[..., 0] > gate)
-    side = jnp.where(in_band & (side != 0), side, sign).astype(jnp.int32)
+    against = jnp.where(in_band & (side != 0) & (sign != side), against + 1, 0)
+    settled = against >= settle
+    side = jnp.where(in_band & (side != 0) & ~settled, side, sign).astype(jnp.int32)
     held = jnp.where(sign == side, e, side * jnp.pi).astype(vector.dtype)
-    return vector.at[..., 1].set(held), side
+    return vector.at[..., 1].set(held), side, jnp.where(settled, 0, against).astype(jnp.int32)
 
 
 def memoryless_mode(sets: Sets, centre_line, layout, setpoint, position, lam, t=0.0):
@@ -165,15 +177,17 @@ class HybridController:
         logic = HybridLogic(q=jax.vmap(lambda k: jax.random.randint(k, (), 0, 2))(k_q).astype(jnp.int32),
                             lam=jax.vmap(lambda k: jax.random.randint(k, (), 0, layout.n_obstacles))(k_l).astype(
                                 jnp.int32),
-                            key=k_next, q_switches=zeros, lambda_switches=zeros, side=zeros, turn_holds=zeros)
+                            key=k_next, q_switches=zeros, lambda_switches=zeros, side=zeros, turn_holds=zeros,
+                            against=zeros)
         return self._jump(logic, position, 0.0, layout, setpoint)._replace(q_switches=zeros, lambda_switches=zeros)
 
     def act(self, logic: HybridLogic, obs, position, heading, t, layout, setpoint):
         logic = self._jump(logic, position, t, layout, setpoint)
         vector = obs.vector
         if self.turn_band > 0:
-            vector, side = held_heading_error(vector, logic.side, self.turn_band)
-            logic = logic._replace(side=side, turn_holds=logic.turn_holds + (vector[:, 1] != obs.vector[:, 1]))
+            vector, side, against = held_heading_error(vector, logic.side, logic.against, self.turn_band)
+            logic = logic._replace(side=side, against=against,
+                                   turn_holds=logic.turn_holds + (vector[:, 1] != obs.vector[:, 1]))
         a0 = self.pi0.act_batch_last(obs.image_t, vector)
         a1 = self.pi1.act_batch_last(obs.image_t, vector)
         return jnp.where(logic.q[:, None] == 0, a0, a1), logic
