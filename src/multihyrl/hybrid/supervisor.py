@@ -16,8 +16,8 @@ uniformly random and passed once through G. The input is then pi_q(z + m), held 
 Beyond the paper (docs/METHOD.md §10.1), `turn_band` adds a second hysteresis, on the heading
 error: near e_theta = +-pi the wrapped error is discontinuous, so heading noise flips its sign
 from one sample to the next and with it the turn; inside the band |e_theta| > pi - turn_band the
-supervisor keeps the side it last saw (`held_heading_error`). `turn_band = 0` is the paper's
-supervisor exactly.
+supervisor keeps the side it last saw, until a reading on the other side has stayed `TURN_SETTLE`
+samples (`held_heading_error`). `turn_band = 0` is the paper's supervisor exactly.
 """
 
 from __future__ import annotations
