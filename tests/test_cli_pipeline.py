@@ -87,10 +87,13 @@ def test_select_ranks_pairs_by_their_failures(tmp_path):
                  "circle:7:4", "--json", str(out), "--no-progress"]) == 0
     row = json.loads(out.read_text())["rows"][0]
     assert row["pi0"] == "pi0" and row["pi1_sha256"] == read_sidecar(agent_path("pi1"))["params_sha256"]
-    from multihyrl.experiments import expand_layouts
+    from multihyrl.experiments import expand_layouts, portable_layout_name
 
     val, hold = expand_layouts(["validation"]), expand_layouts(["holdout"])
     assert len(val) == len(hold) == 6 and not set(val) & set(hold) and expand_layouts(["paper-8"]) == ["paper-8"]
+    recorded = [portable_layout_name(n) for n in hold]  # no install path in a record
+    assert all(r.startswith("layouts/holdout/") for r in recorded) and portable_layout_name("paper-8") == "paper-8"
+    assert portable_layout_name("/tmp/mine.json") == "/tmp/mine.json"
     assert main(["select", "--pi0", "nope", "--pi1", "pi1", "--layout", "paper-4", "--no-progress"]) == 2
 
 

@@ -140,6 +140,8 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["experiment", "fig8", "--attack", "square"], "--attack to robustness, fig3, fig6 and fig9"),
     (["experiment", "fig6", "--ics", "circle:7:4"], "--ics to robustness and random_layouts"),
     (["experiment", "fig3", "--first-seed", "6001"], "apply to random_layouts only"),
+    (["experiment", "ctf", "--agent", "hybrid"], "--agent: not for ctf (its players are --red and --blue)"),
+    (["experiment", "ctf", "--runs", "3", "--attack", "square"], "--runs, --attack: not for ctf"),
     (["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0,0", "--attack", "square"],
      "not both"),
 ])

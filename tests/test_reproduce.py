@@ -153,7 +153,7 @@ def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_onl
     for name in ("fig6", "fig9", "fig8", "random_layouts", "pi_curve", "robustness"):
         assert R.stage_key(stage[name], R.QUICK, {}) != R.stage_key(stage[name], banded, {}), name
 
-def test_pi_seeds_and_the_selection_rule():
+def test_pi_seeds_and_the_selection_rule(tmp_path):
     cfg = dataclasses.replace(R.QUICK, seed=5, pi_seeds=3)
     assert R.pi_seeds(cfg, 0) == (5, 7, 9) and R.pi_seeds(cfg, 1) == (6, 8, 10)
     ctx = R.Context(cfg, Path("run"))
@@ -169,7 +169,8 @@ def test_pi_seeds_and_the_selection_rule():
     assert R.stage_key(stage["pi0"], R.QUICK, {}) != R.stage_key(stage["pi0"], cfg, {})
     assert not R._enabled(stage["select"], R.QUICK) and R._enabled(stage["select"], cfg)
     with pytest.raises(MultiHyRLError, match="pi_seeds must be at least 1"):
-        R.reproduce(Path("unused"), dataclasses.replace(R.QUICK, pi_seeds=0), log=_quiet)
+        R.reproduce(tmp_path / "run", dataclasses.replace(R.QUICK, pi_seeds=0), log=_quiet)
+    assert not (tmp_path / "run").exists()  # refused before anything is written
 
 
 def test_select_scores_every_pair_and_hands_the_chosen_one_downstream(quick, tmp_path):

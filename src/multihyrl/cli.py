@@ -336,6 +336,10 @@ def cmd_animate(args) -> None:
 def cmd_ctf(args) -> None:
     from .ctf import DEFAULT_NOISE, run_tournament
 
+    used = [flag for flag, value in (("--agent", args.agent), ("--runs", args.runs), ("--attack", args.attack))
+            if value is not None]
+    if used:
+        raise MultiHyRLError(f"{', '.join(used)}: not for ctf (its players are --red and --blue)")
     result = run_tournament(args.out, games=args.games, seconds=args.seconds, noise=_noise(args, DEFAULT_NOISE),
                             seed=args.seed, swap_bases=args.swap_bases, red=args.red, blue=args.blue,
                             noise_phase=args.noise_phase, progress=not args.no_progress)
@@ -651,7 +655,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--substeps", type=POSITIVE_INT, default=10, help="event-detection chords per 50 ms hold")
     p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
                    help="an attack instead of --noise (repeatable): square, uniform, bias, action, lookahead, "
-                        "switch (docs/CLI.md); default budget 0.2,0")
+                        "switch, learned:NAME_OR_DIR (docs/CLI.md); default budget 0.2,0")
     p.add_argument("--json", metavar="PATH", help="full per-episode results (instead of the summary on stdout)")
     p.add_argument("--plot", metavar="PNG", help="trajectory panels, one per noise setting")
     p.set_defaults(func=cmd_evaluate)
@@ -679,7 +683,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="reproduce a paper figure with tables", parents=[o["seed"], o["progress"]])
     p.add_argument("name", choices=sorted([*EXPERIMENTS, "ctf"]))
     p.add_argument("--agent", action="append",
-                   help="agent(s) to run (repeatable; default: fig3 normal, the others normal and hybrid)")
+                   help="agent(s) to run (repeatable; default: " + "; ".join(
+                       f"{name} {' and '.join(fn.default_agents) or 'RobustnessConfig.agents (docs/CLI.md)'}"
+                       for name, fn in sorted(EXPERIMENTS.items())) + "; ctf takes --red / --blue)")
     p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
     p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
                    help="robustness: attack kinds to run (default: all); fig3 / fig6 / fig9: attacks replacing "

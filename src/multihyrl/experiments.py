@@ -1,8 +1,10 @@
-"""One entry per paper figure: `multihyrl experiment fig3 | fig6`.
+"""The experiments of `multihyrl experiment NAME`: the paper's Figs. 3 and 6, App. C.1 (fig8, in
+`moving`) and C.2 (fig9), fresh random layouts (random_layouts) and the attack grid (robustness,
+in `robustness`); capture the flag (App. C.3) is `ctf`.
 
-Each writes, under its output folder, the figure (PNG), a Markdown and a CSV table of every
-outcome class per setting, and a JSON with the full per-episode records, the agent, the seed
-and the command's settings.
+Each writes, under its output folder, a Markdown and a CSV table of every outcome class per
+setting, a JSON with the full per-episode records, the agents, the seed and the command's
+settings, and (all but random_layouts) the figure (PNG).
 """
 
 from __future__ import annotations
@@ -233,6 +235,13 @@ def expand_layouts(names: list[str]) -> list[str]:
     for name in names:
         out += [str(p) for p in sorted((ROOT / "layouts" / name).glob("*.json"))] if name in LAYOUT_GROUPS else [name]
     return out
+
+
+def portable_layout_name(name: str) -> str:
+    """`name` as an artefact records it: a shipped group's file relative to the package's
+    artefacts (`layouts/holdout/r8-218.json`), so that no record carries the install path."""
+    path = Path(name)
+    return str(path.relative_to(ROOT)) if path.is_absolute() and path.is_relative_to(ROOT) else name
 
 
 def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noise=PAPER_NOISE, *,

@@ -56,7 +56,6 @@ def arg_type(what: str, **limits):
 
 POSITIVE_INT = arg_type("a positive integer", integer=True, minimum=1)
 NONNEGATIVE_INT = arg_type("a non-negative integer", integer=True, minimum=0)
-INTEGER = arg_type("an integer", integer=True)
 POSITIVE = arg_type("a positive number", minimum=0.0, exclusive=True)
 NONNEGATIVE = arg_type("a number >= 0", minimum=0.0)
 FRACTION = arg_type("a number in [0, 1]", minimum=0.0, maximum=1.0)

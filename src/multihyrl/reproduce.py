@@ -734,11 +734,11 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
             raise MultiHyRLError(f"{option}: no stage '{name}' (stages: {', '.join(STAGE_NAMES)})")
     if cfg.side_by_side < 1:
         raise MultiHyRLError(f"side_by_side must be at least 1 (got {cfg.side_by_side})")
+    if cfg.pi_seeds < 1:
+        raise MultiHyRLError(f"pi_seeds must be at least 1 (got {cfg.pi_seeds})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", cfg.to_json())
-    if cfg.pi_seeds < 1:
-        raise MultiHyRLError(f"pi_seeds must be at least 1 (got {cfg.pi_seeds})")
     ctx = Context(cfg, out, progress)
     by_name = {s.name: s for s in STAGES}
     digests: dict[str, str] = {}

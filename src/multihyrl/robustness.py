@@ -162,7 +162,7 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     import jax
     from tqdm import tqdm
 
-    from .experiments import expand_layouts, make_controller
+    from .experiments import expand_layouts, make_controller, portable_layout_name
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -201,7 +201,7 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     summary = pooled(rows)
     certified = certify(names, bands=sorted({band_of(a) for a in cfg.agents if band_of(a) > 0}))
     doc = {"experiment": "robustness", "config": {**cfg.__dict__, "env": asdict(cfg.env), "budgets": budgets,
-                                                  "layout_files": names},
+                                                  "layout_files": [portable_layout_name(n) for n in names]},
            "seconds": seconds, "certified": certified, "summary": summary, "rows": rows}
     report.write_json(doc, out / "robustness.json")
     (out / "robustness.md").write_text(report.markdown_table(_table(summary)) + "\n")

@@ -40,7 +40,6 @@ BOOKKEEPING = ("update", "steps", "wall_s", "env_steps_per_s")
 
 PPO_METRICS = ("episodes", "mean_return", "mean_length", "reached_fraction", "touched_fraction", "policy_loss",
                "value_loss", "entropy", "approx_kl", "clip_fraction", "explained_variance", "std")
-CURVE_FIELDS = list(BOOKKEEPING + PPO_METRICS)
 
 
 @dataclass(frozen=True)
