@@ -136,3 +136,70 @@ def test_train_hybrid_from_scratch(tmp_path):
     normal, _ = load_agent(agent_path("normal"))
     a, b = (np.ravel(x["mlp_extractor.policy_net.0.weight"]) for x in (ours, normal))
     assert abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)) < 0.2  # unrelated to the normal agent
+
+
+def test_clutter_partners_satisfy_o2_and_o3(sets):
+    """docs/METHOD.md §12.3: 0..N partners per episode, each (O2) against the focused obstacle and
+    the other partners, (O3) against p*; empty slots parked out of sight; starts valid in the
+    cluttered layout; the default (no clutter) task is unchanged."""
+    from multihyrl.hybrid.policies import PARKED, Clutter
+
+    task = set_task(sets, 0, clutter=Clutter(max_partners=3))
+    states = jax.jit(jax.vmap(task.initial_state))(jax.random.split(jax.random.PRNGKey(1), 3000))
+    partners, pos = np.asarray(states.partners), np.asarray(states.position)
+    used = partners[..., 0] < PARKED / 2
+    counts = np.bincount(used.sum(axis=1), minlength=4)
+    assert counts.shape == (4,) and np.all(counts > 500)  # about uniform on {0, 1, 2, 3}
+    main_obstacle = np.array([-2.0, 0.0])
+    centres = partners[used]
+    assert np.all(np.linalg.norm(centres - main_obstacle, axis=1) > 2.9 - 1e-5)  # (O2), the focused one
+    assert np.all(np.linalg.norm(centres - main_obstacle, axis=1) < 4.2 + 1e-5)
+    assert np.all(np.linalg.norm(centres, axis=1) - 0.5 > np.sqrt(2))  # (O3): p* = (0, 0), w_bev = 2
+    for row, mask in zip(partners, used):
+        c = row[mask]
+        d = np.linalg.norm(c[:, None] - c[None], axis=-1)[np.triu_indices(len(c), 1)]
+        assert np.all(d > 2.9 - 1e-5)  # (O2) between partners
+    every = np.concatenate([np.broadcast_to(main_obstacle, (len(pos), 1, 2)), partners], axis=1)
+    assert np.all(np.linalg.norm(every - pos[:, None], axis=-1) > 0.55)  # starts 1.1 r off every obstacle
+    plain = jax.vmap(set_task(sets, 0).initial_state)(jax.random.split(jax.random.PRNGKey(1), 8))
+    assert not hasattr(plain, "partners")
+    with pytest.raises(ValueError, match="max_partners"):
+        Clutter(max_partners=-1)
+
+
+def test_clutter_partners_are_seen_and_touched(sets):
+    """A partner shows in the image (the batch renderer agrees with the per-layout one) and is an
+    obstacle of the transition: driving into it is a collision."""
+    from multihyrl import env as E
+    from multihyrl.hybrid.policies import PARKED, Clutter, ClutteredState, with_partners
+
+    task = set_task(sets, 1, clutter=Clutter(max_partners=2))
+    partners = jnp.array([[[-2.0, -3.2], [PARKED, PARKED]]])
+    state = ClutteredState(position=jnp.array([[-2.0, -2.4]]), heading=jnp.array([-jnp.pi / 2]),
+                           step=jnp.array([0], jnp.int32), partners=partners)
+    images = np.asarray(task.images_batch_last(state))
+    alone = np.asarray(set_task(sets, 1).images_batch_last(
+        E.EnvState(position=state.position, heading=state.heading, step=state.step)))
+    reference = np.asarray(E.render_image(with_partners(task.params.layout, partners[0]), state.position[0],
+                                          state.heading[0]))
+    assert np.array_equal(images[..., 0], reference) and images.sum() > alone.sum()
+    nxt, _, _, _, info = jax.vmap(task.transition)(state, jnp.array([[1.0, 0.0]]))
+    assert isinstance(nxt, ClutteredState) and np.array_equal(np.asarray(nxt.partners), np.asarray(partners))
+    for _ in range(8):  # 0.4 m straight ahead into the partner (its boundary is 0.3 m away)
+        nxt, _, _, _, info = jax.vmap(task.transition)(nxt, jnp.array([[1.0, 0.0]]))
+    assert bool(info["collision"][0])
+
+
+def test_train_hybrid_with_clutter_records_it_and_refuses_a_layout(tmp_path, capsys):
+    import json
+
+    from multihyrl.cli import main
+
+    out = tmp_path / "pi0"
+    base = ["train", "hybrid", "--mode", "0", "--steps", "128", "--out", str(out), "--set", "n_envs=1",
+            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress"]
+    assert main(base + ["--clutter", "2"]) == 0
+    info = json.loads((out / "agent.json").read_text())
+    assert info["clutter"]["max_partners"] == 2
+    assert main(base + ["--out", str(tmp_path / "no"), "--set", "layout=paper-8"]) != 0
+    assert "canonical setting" in capsys.readouterr().err and not (tmp_path / "no").exists()

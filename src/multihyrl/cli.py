@@ -198,21 +198,25 @@ def cmd_train_normal(args) -> None:
 
 def cmd_train_hybrid(args) -> None:
     from .artifacts import agent_path
-    from .hybrid.policies import set_task
+    from .hybrid.policies import Clutter, set_task
     from .hybrid.sets import load, read_sets_sidecar
     from .learning.checkpoint import load_agent
 
     # --init none: orthogonal init from --seed; footnote 8 makes the normal agent's parameters
     # optional, and the authors' released pi_q are uncorrelated with their normal agent
     cfg = _ppo_config(args)
+    if cfg.layout != "canonical":
+        raise MultiHyRLError(f"train hybrid: pi_q trains in the canonical setting (Sec. 4.4), not on layout "
+                             f"'{cfg.layout}'; use --clutter for extra obstacles (docs/METHOD.md §12.3)")
     init_params, init_info = (None, {}) if args.init == "none" else load_agent(agent_path(args.init))
+    clutter = Clutter(max_partners=args.clutter)
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
-                    set_barrier=args.set_barrier)
+                    set_barrier=args.set_barrier, clutter=clutter)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
-                       "set_barrier": args.set_barrier})
+                       "set_barrier": args.set_barrier, "clutter": clutter.to_dict()})
 
 
 def cmd_train_adversary(args) -> None:
@@ -611,6 +615,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
                         "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "
                         "(docs/METHOD.md §12.1)")
+    p.add_argument("--clutter", type=NONNEGATIVE_INT, default=0, metavar="N",
+                   help="up to N partner obstacles per episode around the focused one (default 0: the paper's "
+                        "one-obstacle task; docs/METHOD.md §12.3)")
     _training_arguments(p, default_out=None)
     p.set_defaults(func=cmd_train_hybrid)
     p = tsub.add_parser("adversary", help="a learned attacker (SA-RL) against a frozen victim, docs/METHOD.md §16",

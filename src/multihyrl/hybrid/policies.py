@@ -11,11 +11,23 @@ a deviation from Sec. 4.4's text): no barrier from the set inside it (d = the ob
 clearance), and outside it d = min(obstacle clearance, distance to the set clipped to
 [1/32, 1]) plus a flat cost of 1 per second.
 
+`clutter` (beyond the paper, docs/METHOD.md §12.3) adds up to `Clutter.max_partners` obstacles
+per episode around the focused one, so that pi_q also learns to pass between two obstacles, a
+view the one-obstacle task never shows and where the pipeline's pi_q stalled on dense layouts.
+The focus, the sets and p* stay the canonical ones; the partners only add images, collisions
+and barrier terms. Each episode's partners ride in its state (`ClutteredState`), so PPO's
+update re-renders the same images it acted on.
+
 The set's distance grid is baked into the compiled step as a constant (one 1201 x 1201
 float32 array, 5.8 MB).
 """
 
 from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +35,7 @@ import jax.numpy as jnp
 from .. import env as E
 from .. import layouts
 from ..config import PAPER, EnvConfig
+from ..layouts import Layout
 from ..learning.ppo import Task
 from .sets import Sets
 
@@ -47,8 +60,98 @@ def outside_clearance(sets: Sets, q: int, position, layout, outside_grid, t=0.0)
     return jnp.where(inside, obstacle, jnp.minimum(obstacle, to_set)), inside
 
 
+@dataclass(frozen=True)
+class Clutter:
+    """Partner obstacles around the focused one in pi_q's training (docs/METHOD.md §12.3).
+
+    Per episode, the number of partners is uniform on {0, ..., max_partners}; each partner's
+    centre is at a distance uniform in [min_separation, max_separation] from the focused
+    obstacle's centre, at a uniform angle, and is kept only if it satisfies (O2) against the
+    obstacles already placed (centre distance > min_separation) and (O3) (its boundary more
+    than sqrt(2) w_bev / 2 from p*); otherwise (after `tries` candidates) the slot stays empty.
+    max_partners = 0 is the paper's one-obstacle task.
+    """
+
+    max_partners: int = 0
+    min_separation: float = 2.9
+    max_separation: float = 4.2
+    tries: int = 8
+
+    def __post_init__(self):
+        if self.max_partners < 0:
+            raise ValueError(f"max_partners must be >= 0, got {self.max_partners}")
+        if not 0 < self.min_separation <= self.max_separation:
+            raise ValueError(f"need 0 < min_separation <= max_separation, got {self.min_separation}, "
+                             f"{self.max_separation}")
+        if self.tries < 1:
+            raise ValueError(f"tries must be >= 1, got {self.tries}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PARKED = 1.0e3
+"""Where an empty partner slot sits: far outside the world, never seen, never touched."""
+
+
+@dataclass(frozen=True)
+class ClutteredState(E.EnvState):
+    """An `EnvState` plus the episode's partner obstacles (`Clutter`)."""
+
+    partners: Any = None  # (..., max_partners, 2) float32 centres; PARKED for an empty slot
+
+
+jax.tree_util.register_dataclass(ClutteredState, data_fields=["position", "heading", "step", "partners"],
+                                 meta_fields=[])
+
+
+def sample_partners(key, clutter: Clutter, obstacle, radius: float, setpoint, env: EnvConfig = PAPER):
+    """One episode's partner centres (max_partners, 2), see `Clutter`."""
+    k_count, k_slots = jax.random.split(key)
+    count = jax.random.randint(k_count, (), 0, clutter.max_partners + 1)
+    o3 = math.sqrt(2) * env.w_bev / 2 + radius
+    placed = jnp.zeros((0, 2), jnp.float32)
+    for i, k in enumerate(jax.random.split(k_slots, clutter.max_partners)):
+        k_r, k_a = jax.random.split(k)
+        dist = jax.random.uniform(k_r, (clutter.tries,), minval=clutter.min_separation, maxval=clutter.max_separation)
+        angle = jax.random.uniform(k_a, (clutter.tries,), maxval=2 * jnp.pi)
+        cand = obstacle + dist[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+        ok = jnp.linalg.norm(cand - setpoint, axis=-1) > o3
+        ok &= jnp.all(jnp.abs(cand) < env.world_bound - radius, axis=-1)
+        if i:
+            ok &= jnp.all(jnp.linalg.norm(cand[:, None] - placed[None], axis=-1) > clutter.min_separation, axis=-1)
+        keep = jnp.any(ok) & (i < count)
+        centre = jnp.where(keep, cand[jnp.argmax(ok)], jnp.full(2, PARKED, jnp.float32))
+        placed = jnp.concatenate([placed, centre[None]], axis=0)
+    return placed
+
+
+def with_partners(base: Layout, partners) -> Layout:
+    """`base` (one obstacle) plus the partner obstacles, as a traced layout (not re-checked)."""
+    centres = jnp.concatenate([jnp.asarray(base.centres, jnp.float32), partners], axis=0)
+    radii = jnp.full(centres.shape[:1], jnp.asarray(base.radii, jnp.float32)[0])
+    return Layout(centres=centres, radii=radii, setpoint=jnp.asarray(base.setpoint, jnp.float32), name=base.name)
+
+
+@dataclass(frozen=True)
+class ClutteredTask(Task):
+    """A `Task` whose states carry their episode's partner obstacles (`ClutteredState`)."""
+
+    def layout_of(self, state: ClutteredState) -> Layout:
+        return with_partners(self.params.layout, state.partners)
+
+    def image_terms(self, state: ClutteredState):
+        def one(partners, position, heading, step):
+            return E.image_terms(with_partners(self.params.layout, partners), position, heading,
+                                 step * self.env.dt, self.env)
+
+        row_room, col_sq = jax.vmap(one)(state.partners, state.position, state.heading, state.step)
+        return jnp.moveaxis(row_room, 0, 1), jnp.moveaxis(col_sq, 0, 1)  # (k, B, n_res)
+
+
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
-             critical_start_fraction: float = 0.0, set_barrier: str = "inside") -> Task:
+             critical_start_fraction: float = 0.0, set_barrier: str = "inside",
+             clutter: Clutter = Clutter()) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
     Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
@@ -56,6 +159,8 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     the disc of radius rho around a random critical point (inside M^sigma, hence in the
     overlap, on both sides of the centre line), the same support but more weight on the
     region where pi_q must commit to one side. f = 0 is the authors' distribution (docs/METHOD.md §12).
+    With `clutter.max_partners` > 0 the episodes also hold partner obstacles (`Clutter`), drawn
+    before the start, which must then be valid in the cluttered layout.
     """
     if not 0.0 <= critical_start_fraction <= 1.0:
         raise ValueError(f"critical_start_fraction must be in [0, 1], got {critical_start_fraction}")
@@ -74,31 +179,45 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     critical = jnp.asarray(sets.critical_points, jnp.float32)
     obstacle = params.layout.centres_at(0.0)[0]
 
-    def accept(cand):
-        near = jnp.linalg.norm(cand - obstacle, axis=-1) < reach  # for the critical-point discs
-        return E.valid_start(cand, params, env) & (sets.distance_to_boundary(q, cand) > 0) & near
+    cluttered = clutter.max_partners > 0
+    radius = float(params.layout.radii[0])
 
     def initial_state(key):
         k_pos, k_head = jax.random.split(key)
+        partners = sample_partners(jax.random.fold_in(key, 2), clutter, obstacle, radius, params.setpoint, env) \
+            if cluttered else None
+        here = dataclasses.replace(params, layout=with_partners(params.layout, partners)) if cluttered else params
+
+        def accept(cand):
+            near = jnp.linalg.norm(cand - obstacle, axis=-1) < reach  # for the critical-point discs
+            return E.valid_start(cand, here, env) & (sets.distance_to_boundary(q, cand) > 0) & near
+
         position = E.sample_annulus(k_pos, obstacle, 0.0, reach, accept, 4 * env.start_candidates)
         if critical_start_fraction > 0:
             k_mix, k_pick, k_crit = jax.random.split(jax.random.fold_in(key, 1), 3)
             centre = critical[jax.random.randint(k_pick, (), 0, critical.shape[0])]
             near_critical = E.sample_annulus(k_crit, centre, 0.0, sets.partition.rho, accept, 4 * env.start_candidates)
             position = jnp.where(jax.random.uniform(k_mix) < critical_start_fraction, near_critical, position)
-        heading = E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread)
-        return E.EnvState(position=position, heading=E.wrap_angle(heading), step=jnp.int32(0))
+        heading = E.wrap_angle(E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread))
+        if cluttered:
+            return ClutteredState(position=position, heading=heading, step=jnp.int32(0), partners=partners)
+        return E.EnvState(position=position, heading=heading, step=jnp.int32(0))
 
     def transition(state, action):
-        nxt, _, terminated, truncated, info = E.transition(state, action, params, env)
+        here = dataclasses.replace(params, layout=with_partners(params.layout, state.partners)) if cluttered \
+            else params
+        nxt, _, terminated, truncated, info = E.transition(state, action, here, env)
         errors = E.error_vector(params.setpoint, nxt.position, nxt.heading)
         t = nxt.step * env.dt
         if set_barrier == "inside":
-            clearance = set_clearance(sets, q, nxt.position, params.layout, t)
+            clearance = set_clearance(sets, q, nxt.position, here.layout, t)
             reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
         else:
-            clearance, inside = outside_clearance(sets, q, nxt.position, params.layout, outside_grid, t)
+            clearance, inside = outside_clearance(sets, q, nxt.position, here.layout, outside_grid, t)
             reward, left = E.reward_terms(errors, clearance, env) - env.dt * (~inside), ~inside
+        if cluttered:
+            nxt = ClutteredState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners)
         return nxt, reward, terminated, truncated, {**info, "collision": info["collision"] | left}
 
-    return Task(params=params, env=env, initial_state=initial_state, transition=transition)
+    kind = ClutteredTask if cluttered else Task
+    return kind(params=params, env=env, initial_state=initial_state, transition=transition)

@@ -242,8 +242,8 @@ def make_train(cfg: PPOConfig, task: Task | None = None, init_from: Params | Non
         if not noisy:
             return state
         u = jax.random.uniform(key, (n_envs, 3), minval=-1.0, maxval=1.0)
-        return E.EnvState(position=state.position + cfg.obs_noise_p * u[:, :2],
-                          heading=state.heading + cfg.obs_noise_xi * u[:, 2], step=state.step)
+        return dataclasses.replace(state, position=state.position + cfg.obs_noise_p * u[:, :2],
+                                   heading=state.heading + cfg.obs_noise_xi * u[:, 2])
 
     def init(key) -> Runner:
         k_params, k_env, key = jax.random.split(key, 3)
