@@ -137,9 +137,6 @@ def with_partners(base: Layout, partners) -> Layout:
 class ClutteredTask(Task):
     """A `Task` whose states carry their episode's partner obstacles (`ClutteredState`)."""
 
-    def layout_of(self, state: ClutteredState) -> Layout:
-        return with_partners(self.params.layout, state.partners)
-
     def image_terms(self, state: ClutteredState):
         def one(partners, position, heading, step):
             return E.image_terms(with_partners(self.params.layout, partners), position, heading,
@@ -182,11 +179,15 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     cluttered = clutter.max_partners > 0
     radius = float(params.layout.radii[0])
 
+    def episode_params(partners) -> E.EnvParams:
+        """The env parameters of one episode: the canonical ones, plus its partners if cluttered."""
+        return dataclasses.replace(params, layout=with_partners(params.layout, partners)) if cluttered else params
+
     def initial_state(key):
         k_pos, k_head = jax.random.split(key)
         partners = sample_partners(jax.random.fold_in(key, 2), clutter, obstacle, radius, params.setpoint, env) \
             if cluttered else None
-        here = dataclasses.replace(params, layout=with_partners(params.layout, partners)) if cluttered else params
+        here = episode_params(partners)
 
         def accept(cand):
             near = jnp.linalg.norm(cand - obstacle, axis=-1) < reach  # for the critical-point discs
@@ -204,8 +205,7 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
         return E.EnvState(position=position, heading=heading, step=jnp.int32(0))
 
     def transition(state, action):
-        here = dataclasses.replace(params, layout=with_partners(params.layout, state.partners)) if cluttered \
-            else params
+        here = episode_params(state.partners if cluttered else None)
         nxt, _, terminated, truncated, info = E.transition(state, action, here, env)
         errors = E.error_vector(params.setpoint, nxt.position, nxt.heading)
         t = nxt.step * env.dt
