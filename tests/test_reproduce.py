@@ -66,6 +66,10 @@ def test_quick_run_artefacts_load_and_record_what_made_them(quick):
         assert meta["ppo_config"]["env"] == dataclasses.asdict(R.QUICK.env)
     sets_sha256 = read_sets_sidecar(quick / "partition" / "sets.npz")["sha256"]
     assert [read_sidecar(quick / q / "agent.npz")["sets_sha256"] for q in ("pi0", "pi1")] == [sets_sha256] * 2
+    # the pi stages train among partner obstacles by default (docs/METHOD.md §12.3), and say so
+    assert R.QUICK.pi0.clutter.max_partners == R.ReproduceConfig().pi1.clutter.max_partners == 3
+    assert [read_sidecar(quick / q / "agent.npz")["clutter"] for q in ("pi0", "pi1")] == [
+        R.QUICK.pi0.clutter.to_dict()] * 2
     for q in ("pi0", "pi1"):  # snapshot_every = 1 in --quick: one snapshot per update, each loads
         snapshots = sorted((quick / q / "snapshots").glob("*.npz"))
         assert [p.name for p in snapshots] == ["agent-u00001.npz", "agent-u00002.npz"]
@@ -230,14 +234,19 @@ def test_trainings_side_by_side_give_what_they_give_in_turn(quick, tmp_path):
 
 def test_config_file_toml_and_json(tmp_path):
     toml = tmp_path / "c.toml"
-    toml.write_text('seed = 3\n[env]\nn_res = 32\n[pi1]\nset_barrier = "outside"\n[pi1.ppo]\nn_epochs = 4\n')
+    toml.write_text('seed = 3\n[env]\nn_res = 32\n[pi1]\nset_barrier = "outside"\n[pi1.ppo]\nn_epochs = 4\n'
+                    '[pi0.clutter]\nmax_partners = 0\n')
     cfg = R.load_config(toml, quick=True)
     assert (cfg.seed, cfg.env.n_res, cfg.pi1.set_barrier, cfg.pi1.ppo.n_epochs) == (3, 32, "outside", 4)
+    assert (cfg.pi0.clutter.max_partners, cfg.pi1.clutter.max_partners) == (0, 3)  # the paper's task for pi_0
     assert cfg.pi1.ppo.n_steps == R.QUICK.pi1.ppo.n_steps  # untouched fields keep the base's
     assert R.load_config(toml, seed=5).seed == 5
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"env": {"n_pixels": 3}}))
     with pytest.raises(MultiHyRLError, match="n_pixels"):
+        R.load_config(bad)
+    bad.write_text(json.dumps({"pi0": {"clutter": {"max_partners": -1}}}))
+    with pytest.raises(MultiHyRLError, match="max_partners"):
         R.load_config(bad)
     bad.write_text("[1, 2]")
     with pytest.raises(MultiHyRLError, match="table of fields"):

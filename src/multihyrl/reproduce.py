@@ -41,6 +41,7 @@ from .config import PAPER, EnvConfig, config_from_dict
 from .errors import MultiHyRLError
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
+from .hybrid.policies import Clutter
 from .hybrid.supervisor import TURN_BAND
 from .learning.ppo import PPOConfig
 
@@ -53,11 +54,14 @@ FORMAT = "multihyrl-reproduce/1"
 @dataclass(frozen=True)
 class HybridTraining:
     """How one pi_q is trained (Sec. 4.4, docs/METHOD.md §12): PPO from a fresh init on the
-    canonical setting restricted to M^ext_q; the final weights are kept (no selection)."""
+    canonical setting restricted to M^ext_q, among 0-3 partner obstacles per episode (`clutter`,
+    docs/METHOD.md §12.3; `Clutter()` is the paper's one-obstacle task); the final weights are
+    kept (no selection)."""
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     set_barrier: str = "inside"  # `hybrid.policies.SET_BARRIERS`
     critical_start_fraction: float = 0.0
+    clutter: Clutter = field(default_factory=lambda: Clutter(max_partners=3))
     snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`, read by pi_curve; 0: none)
 
 
@@ -303,8 +307,8 @@ def pi_dir(ctx: Context, q: int, seed: int) -> Path:
 
 
 def _run_pi(ctx: Context, q: int) -> None:
-    """Sec. 4.4: pi_q from a fresh init on the canonical setting restricted to M^ext_q (one
-    training per seed of `pi_seeds`, in turn)."""
+    """Sec. 4.4: pi_q from a fresh init on the canonical setting restricted to M^ext_q, among
+    partner obstacles (`HybridTraining.clutter`; one training per seed of `pi_seeds`, in turn)."""
     from .hybrid.policies import set_task
     from .hybrid.sets import load, read_sets_sidecar
 
@@ -312,12 +316,13 @@ def _run_pi(ctx: Context, q: int) -> None:
     cfg = ctx.ppo(training.ppo)
     sets = ctx.dir("partition") / "sets.npz"
     task = set_task(load(sets), q, cfg.env, layout=ctx.canonical,
-                    critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier)
+                    critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier,
+                    clutter=training.clutter)
     for seed in pi_seeds(ctx.cfg, q):
         _train(ctx, f"pi{q}", cfg, seed, here=pi_dir(ctx, q, seed), task=task, snapshot_every=training.snapshot_every,
                extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
                            "critical_start_fraction": training.critical_start_fraction,
-                           "sets_sha256": read_sets_sidecar(sets)["sha256"]})
+                           "clutter": training.clutter.to_dict(), "sets_sha256": read_sets_sidecar(sets)["sha256"]})
 
 
 SELECTION_RULE = "no collision from either start set, then the fewest failures facing p*, then the lowest seeds"
