@@ -140,6 +140,7 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["experiment", "fig8", "--attack", "square"], "--attack to robustness, fig3, fig6 and fig9"),
     (["experiment", "fig6", "--ics", "circle:7:4"], "--ics to robustness and random_layouts"),
     (["experiment", "fig3", "--first-seed", "6001"], "apply to random_layouts only"),
+    (["experiment", "ctf", "--horizon", "20"], "--horizon applies to random_layouts only"),
     (["experiment", "ctf", "--agent", "hybrid"], "--agent: not for ctf (its players are --red and --blue)"),
     (["experiment", "ctf", "--runs", "3", "--attack", "square"], "--runs, --attack: not for ctf"),
     (["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0,0", "--attack", "square"],
@@ -256,3 +257,13 @@ def test_random_layouts_from_the_command_line_take_their_draw_and_starts(capsys,
     totals = json.loads((out / "random_layouts_totals.json").read_text())
     assert totals["hybrid"]["episodes"] == 8  # 1 layout x 2 starts x the four settings
     assert [p.name for p in (out / "layouts").glob("*.json")] == ["random-6001.json"]
+    assert json.loads((out / "random_layouts.json").read_text())["horizon_s"] == 10.0  # the paper's
+    # --horizon: longer episodes, recorded; an episode that ran longer takes at least as long
+    longer = tmp_path / "rl20"
+    assert main(["experiment", "random_layouts", "--agent", "hybrid", "--n-layouts", "1", "--first-seed", "6001",
+                 "--ics", "circle:7:2:0:3.141592653589793", "--horizon", "20", "--out", str(longer),
+                 "--no-progress"]) == 0
+    doc = json.loads((longer / "random_layouts.json").read_text())
+    assert doc["horizon_s"] == 20.0
+    times = [e["time"] for r in doc["results"] for s in r["settings"] for e in s["episodes"]]
+    assert len(times) == 8 and max(times) > 10.0  # starts facing away: some run past the paper's 10 s

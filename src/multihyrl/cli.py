@@ -360,6 +360,8 @@ CTF_ONLY = tuple(CTF_DEFAULTS)
 def cmd_experiment(args) -> None:
     from . import experiments
 
+    if args.horizon is not None and args.name != "random_layouts":
+        raise MultiHyRLError("--horizon applies to random_layouts only")
     if args.name == "ctf":
         return cmd_ctf(args)
     used = [f"--{k.replace('_', '-')}" for k in CTF_ONLY if getattr(args, k) != CTF_DEFAULTS[k]]
@@ -390,6 +392,10 @@ def cmd_experiment(args) -> None:
     if args.name == "random_layouts":
         extra.update({k: v for k, v in (("n_layouts", args.n_layouts), ("first_seed", args.first_seed),
                                         ("ics", args.ics)) if v is not None})
+        if args.horizon is not None:
+            from .config import EVAL
+
+            extra["env"] = EVAL.replace(horizon=max(1, round(args.horizon / EVAL.dt)))
     elif args.n_layouts is not None or args.first_seed is not None:
         raise MultiHyRLError("--n-layouts and --first-seed apply to random_layouts only")
     if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.quick
@@ -706,6 +712,9 @@ def build_parser() -> argparse.ArgumentParser:
                                  "on every layout (default circle:7:40)")
     p.add_argument("--n-layouts", type=POSITIVE_INT, help="random_layouts: how many layouts (default 33)")
     p.add_argument("--first-seed", type=int, help="random_layouts: the first layout seed (default 7001)")
+    p.add_argument("--horizon", type=POSITIVE, metavar="SECONDS",
+                   help="random_layouts: episode length in seconds (default 10, the paper's; 20 gives starts "
+                        "facing away time to turn round)")
     p.add_argument("--games", type=POSITIVE_INT, default=CTF_DEFAULTS["games"],
                    help="ctf: games per noise setting (default 200)")
     p.add_argument("--seconds", type=POSITIVE, default=CTF_DEFAULTS["seconds"],

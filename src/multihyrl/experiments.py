@@ -114,7 +114,7 @@ def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "p
                            title=title)
     doc = {"experiment": stem, "agents": agents, "layouts": layout_names,
            **({"attacks": list(specs)} if specs else {"noise": [list(e) for e in noise]}), "ics": ics, "seed": seed,
-           "seconds": seconds,
+           "horizon_s": round(cfg.n_samples * env.dt, 6), "seconds": seconds,
            "episodes": sum(ev.n_starts * len(ev.attacks) for ev in evaluations), "summary": rows,
            "results": [ev.to_json() for ev in evaluations]}
     report.write_json(doc, out / f"{stem}.json")
