@@ -4,7 +4,6 @@ provenance, and a stage killed with SIGKILL resuming to the same result."""
 import dataclasses
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -386,23 +385,16 @@ def test_a_failed_training_side_by_side_is_logged_at_once_and_raised_after_the_o
     assert (tmp_path / "b" / "stage.json").exists() and not (tmp_path / "a" / "stage.json").exists()
 
 
-def test_pi_stage_is_train_hybrid_from_a_fresh_init_among_partners(tmp_path):
+def test_pi_stage_is_train_hybrid_from_a_fresh_init_among_partners(quick, tmp_path):
     """docs/RESULTS.md relies on it: on the same sets, a pi stage (partners by default) computes
     exactly `multihyrl train hybrid --init none --seed Q --clutter 3` with the same PPO settings."""
     import numpy as np
 
-    from multihyrl.artifacts import ROOT
-
-    (tmp_path / "run" / "partition").mkdir(parents=True)
-    for name in ("sets.npz", "sets.json"):
-        shutil.copy(ROOT / "sets" / name, tmp_path / "run" / "partition" / name)
-    ctx = R.Context(R.QUICK, tmp_path / "run", progress=False)
-    R._run_pi(ctx, 1)
     ppo = tmp_path / "ppo.json"
     ppo.write_text(json.dumps(R.QUICK.pi1.ppo.to_dict()))
     assert main(["train", "hybrid", "--mode", "1", "--init", "none", "--seed", "1", "--clutter", "3",
-                 "--config", str(ppo), "--steps", str(R.QUICK.pi1.ppo.total_steps),
-                 "--out", str(tmp_path / "alone"), "--no-progress"]) == 0
-    a, b = np.load(tmp_path / "run" / "pi1" / "agent.npz"), np.load(tmp_path / "alone" / "agent.npz")
+                 "--sets", str(quick / "partition" / "sets.npz"), "--config", str(ppo),
+                 "--steps", str(R.QUICK.pi1.ppo.total_steps), "--out", str(tmp_path / "alone"), "--no-progress"]) == 0
+    a, b = np.load(quick / "pi1" / "agent.npz"), np.load(tmp_path / "alone" / "agent.npz")
     assert sorted(a.files) == sorted(b.files)
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
