@@ -258,7 +258,7 @@ def test_random_layouts_from_the_command_line_take_their_draw_and_starts(capsys,
     assert totals["hybrid"]["episodes"] == 8  # 1 layout x 2 starts x the four settings
     assert [p.name for p in (out / "layouts").glob("*.json")] == ["random-6001.json"]
     assert json.loads((out / "random_layouts.json").read_text())["horizon_s"] == 10.0  # the paper's
-    # --horizon: longer episodes, recorded; an episode that ran longer takes at least as long
+    # --horizon: longer episodes, and the JSON records the length
     longer = tmp_path / "rl20"
     assert main(["experiment", "random_layouts", "--agent", "hybrid", "--n-layouts", "1", "--first-seed", "6001",
                  "--ics", "circle:7:2:0:3.141592653589793", "--horizon", "20", "--out", str(longer),

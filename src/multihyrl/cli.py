@@ -305,7 +305,6 @@ def cmd_animate(args) -> None:
     import numpy as np
 
     from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
-    from .config import PAPER
     from .experiments import make_controller
     from .plots import attack_text
     from .sim import SimConfig, SquareWave, evaluate
@@ -320,8 +319,7 @@ def cmd_animate(args) -> None:
     attacks = parse_attack(args.attack, layout) if args.attack else [SquareWave(*noise)]
     if len(attacks) != 1:
         raise MultiHyRLError(f"--attack {args.attack}: an animation shows one attack setting (bias has several)")
-    samples = max(1, int(round(args.seconds / PAPER.dt)))
-    cfg = SimConfig(horizon=samples, record_trajectory=True, stop_at_setpoint=not layout.setpoint_cycle)
+    cfg = SimConfig(horizon=_samples(args.seconds), record_trajectory=True, stop_at_setpoint=not layout.setpoint_cycle)
     t0 = time.perf_counter()
     agents = args.agent or ["normal", "hybrid"]
     runs = [evaluate(make_controller(a), layout, attacks, start, seed=args.seed, agent=a, cfg=cfg) for a in agents]
@@ -355,6 +353,13 @@ def cmd_ctf(args) -> None:
 CTF_DEFAULTS = {"games": 200, "seconds": 250.0, "noise": None, "swap_bases": False, "red": "normal",
                 "blue": "hybrid", "noise_phase": "fixed"}
 CTF_ONLY = tuple(CTF_DEFAULTS)
+
+
+def _samples(seconds: float) -> int:
+    """A run length in seconds as a number of samples of the paper's dt (at least one)."""
+    from .config import PAPER
+
+    return max(1, int(round(seconds / PAPER.dt)))
 
 
 def cmd_experiment(args) -> None:
@@ -395,7 +400,7 @@ def cmd_experiment(args) -> None:
         if args.horizon is not None:
             from .config import EVAL
 
-            extra["env"] = EVAL.replace(horizon=max(1, round(args.horizon / EVAL.dt)))
+            extra["env"] = EVAL.replace(horizon=_samples(args.horizon))
     elif args.n_layouts is not None or args.first_seed is not None:
         raise MultiHyRLError("--n-layouts and --first-seed apply to random_layouts only")
     if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.quick
