@@ -1,9 +1,26 @@
-"""Test-wide settings: the CLI's persistent JAX compilation cache stays off, so tests neither
-write to the user's cache folder nor depend on what it holds."""
+"""Test-wide settings: JAX's persistent compilation cache is a fresh folder for each test run,
+shared by the xdist workers and the subprocesses tests start (inherited through the environment),
+and removed at the end. Tests neither touch the user's cache folder nor depend on what an earlier
+run left; within one run a program compiled once (e.g. the PPO update that a resume test runs
+again in a subprocess) is loaded, not compiled again. A cached program is the same XLA
+executable, so results do not change."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
-os.environ.setdefault("MULTIHYRL_COMPILATION_CACHE", "off")
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process of the run (workers inherit it)
+    _cache = tempfile.mkdtemp(prefix="multihyrl-tests-jax-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache  # the CLI defers to it (`cli.compilation_cache_dir`)
+    atexit.register(shutil.rmtree, _cache, True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 
 def assert_figure(path, min_width: int = 400, min_height: int = 300) -> None:

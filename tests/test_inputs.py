@@ -135,6 +135,7 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["evaluate", "--layout", "paper-4", "--attack", "learned:nope"], "no adversary 'nope'"),
     (["evaluate", "--layout", "paper-4", "--agent", "hybrid:band=-1"], "band must be >= 0"),
     (["evaluate", "--layout", "paper-4", "--agent", "hybrid:turn_band=4"], "turn_band must be <= 3.14159"),
+    (["evaluate", "--layout", "paper-4", "--agent", "hybrid:e_p_cap=-1"], "e_p_cap must be >= 0"),
     (["train", "adversary", "--out", "x", "--set", "n_minibatches=7"], "does not divide the rollout"),
     (["train", "adversary", "--out", "x", "--eps-p", "0"], "one > 0"),
     (["experiment", "fig8", "--attack", "square"], "--attack to robustness, fig3, fig6 and fig9"),

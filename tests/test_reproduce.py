@@ -151,11 +151,15 @@ def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_onl
         banded.experiments, compare=("hybrid", "authors-hybrid", "normal")))
     assert R._compare_of(compared) == ("hybrid:turn_band=0.25", "authors-hybrid:turn_band=0.25", "normal")
     assert make_controller("authors-hybrid:turn_band=0.25").turn_band == 0.25
+    capped = dataclasses.replace(banded, experiments=dataclasses.replace(banded.experiments, e_p_cap=6.0))
+    assert R.Context(capped, Path("run")).agent("hybrid").endswith(",turn_band=0.25,e_p_cap=6")
     stage = {s.name: s for s in R.STAGES}
     for name in ("pi0", "critical"):
-        assert R.stage_key(stage[name], R.QUICK, {}) == R.stage_key(stage[name], banded, {})
+        assert R.stage_key(stage[name], R.QUICK, {}) == R.stage_key(stage[name], banded, {}) \
+            == R.stage_key(stage[name], capped, {})
     for name in ("fig6", "fig9", "fig8", "random_layouts", "pi_curve", "robustness"):
-        assert R.stage_key(stage[name], R.QUICK, {}) != R.stage_key(stage[name], banded, {}), name
+        keys = {R.stage_key(stage[name], c, {}) for c in (R.QUICK, banded, capped)}
+        assert len(keys) == 3, name
 
 def test_pi_seeds_and_the_selection_rule(tmp_path):
     cfg = dataclasses.replace(R.QUICK, seed=5, pi_seeds=3)

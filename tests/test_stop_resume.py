@@ -49,9 +49,7 @@ def _curve_without_wall_clock(path) -> list[dict]:
 
 def test_background_run_killed_with_sigterm_resumes_to_the_same_agent(tmp_path):
     straight, split = tmp_path / "straight", tmp_path / "split"
-    # a compilation cache of this test's own, every program in it, so that only the first run compiles
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env.update(MULTIHYRL_COMPILATION_CACHE=str(tmp_path / "jax-cache"), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+    env = dict(os.environ)  # with the test run's compilation cache (conftest): only the first run compiles
     reference = subprocess.run(_train_command(straight), capture_output=True, text=True, timeout=240, env=env)
     assert reference.returncode == 0, reference.stdout + reference.stderr
     # `nohup multihyrl train ... > LOG 2>&1 &` from a non-interactive shell (SIGINT and SIGHUP

@@ -152,3 +152,46 @@ def test_a_held_side_gives_way_to_a_crossing_that_stays():
         e = -3.0 if k % TURN_SETTLE else 3.0
         vector, side, against = held_heading_error(jnp.asarray([5.0, e], jnp.float32), side, against, 0.5)
         assert int(side) == 1 and float(vector[1]) > 0
+
+
+def test_capped_distance_saturates_e_p_only_beyond_the_cap():
+    """§10.2: e_p above the cap reads as the cap, e_theta untouched; at or below it, and with the
+    cap off (0), the vector is unchanged."""
+    from multihyrl.hybrid.supervisor import capped_distance
+
+    v = jnp.asarray([[9.0, 3.0], [6.0, -1.0], [2.5, 0.2]], jnp.float32)
+    expected = np.float32([[6.0, 3.0], [6.0, -1.0], [2.5, 0.2]])
+    np.testing.assert_array_equal(np.asarray(capped_distance(v, 6.0)), expected)
+    assert capped_distance(v, 0.0) is v
+
+
+def test_the_cap_changes_the_policies_input_and_nothing_within_it():
+    """A MultiHyRL agent with `e_p_cap` acts as without it while p* is nearer than the cap, and as
+    from the cap's distance (the same direction) when p* is farther."""
+    from multihyrl.config import EVAL
+    from multihyrl.experiments import make_controller
+    from multihyrl.sim.simulate import perceive
+
+    layout = layouts.load("paper-4")
+    plain = make_controller("hybrid")
+    capped = make_controller("hybrid:e_p_cap=6")
+    assert capped.e_p_cap == 6.0 and plain.e_p_cap == 0.0
+    setpoint = jnp.zeros(2, jnp.float32)
+    heading = jnp.asarray([0.3, 2.0, -2.5], jnp.float32)
+    keys = jax.random.split(KEY, 3)
+
+    def actions(ctrl, position):
+        logic = ctrl.init(keys, position, heading, layout, setpoint)
+        obs = perceive(layout, setpoint, position, heading, 0.0, EVAL)
+        return np.asarray(ctrl.act(logic, obs, position, heading, 0.0, layout, setpoint)[0])
+
+    near = jnp.asarray([[-5.0, 1.0], [3.0, -4.0], [0.5, 5.5]], jnp.float32)  # all within 6 m of p*
+    np.testing.assert_array_equal(actions(capped, near), actions(plain, near))
+    far = near * 1.5  # beyond 6 m: the policies see e_p = 6
+    obs = perceive(layout, setpoint, far, heading, 0.0, EVAL)
+    assert float(obs.vector[:, 0].min()) > 6.0
+    cap_input = obs._replace(vector=obs.vector.at[:, 0].set(6.0))
+    logic = plain.init(keys, far, heading, layout, setpoint)
+    expected = np.asarray(plain.act(logic, cap_input, far, heading, 0.0, layout, setpoint)[0])
+    np.testing.assert_array_equal(actions(capped, far), expected)
+    assert not np.array_equal(actions(plain, far), expected)

@@ -29,20 +29,21 @@ def make_controller(agent: str):
     part replaced: agent names or files, `sets=authors` for the authors' sets, the jump map variant
     of `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis,
     `band=BETA` for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1, and
-    `turn_band=RAD` for the heading error's hysteresis band, §10.1, 0 for the paper's supervisor);
+    `turn_band=RAD` for the heading error's hysteresis band, §10.1, 0 for the paper's supervisor, and
+    `e_p_cap=METRES` for the largest distance to p* the policies see, §10.2, 0 for off);
     `authors-hybrid:...` takes the same parts, from the authors' pi_0, pi_1 and sets."""
     from .hybrid.sets import load
-    from .hybrid.supervisor import JUMP_MAPS, TURN_BAND, HybridController, centre_line_of
+    from .hybrid.supervisor import E_P_CAP, JUMP_MAPS, TURN_BAND, HybridController, centre_line_of
     from .parsing import number
 
     authors = agent == "authors-hybrid" or agent.startswith("authors-hybrid:")
     if authors or agent == "hybrid" or agent.startswith("hybrid:"):
         parts = {"pi0": "authors-pi0" if authors else "pi0", "pi1": "authors-pi1" if authors else "pi1",
                  "sets": "authors" if authors else None, "jump": "eq11", "hysteresis": "on", "band": "0",
-                 "turn_band": str(TURN_BAND)}
+                 "turn_band": str(TURN_BAND), "e_p_cap": str(E_P_CAP)}
         choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
         usage = (f"expected {agent.partition(':')[0]}:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},"
-                 f"hysteresis=on|off,band=METRES,turn_band=RADIANS (any subset)")
+                 f"hysteresis=on|off,band=METRES,turn_band=RADIANS,e_p_cap=METRES (any subset)")
         for item in filter(None, agent.partition(":")[2].split(",")):
             key, eq, value = item.partition("=")
             if key not in parts or not eq or not value or (key in choices and value not in choices[key]):
@@ -50,12 +51,14 @@ def make_controller(agent: str):
             parts[key] = value
         band = number(parts["band"], f"--agent {agent}: band", minimum=0.0)
         turn_band = number(parts["turn_band"], f"--agent {agent}: turn_band", minimum=0.0, maximum=math.pi)
+        e_p_cap = number(parts["e_p_cap"], f"--agent {agent}: e_p_cap", minimum=0.0)
         sets = load(ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"])
         sets = sets.with_band(band) if band > 0 else sets
         memoryless = parts["hysteresis"] == "off"
         return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), sets, name=agent,
                                 jump=parts["jump"], hysteresis=not memoryless,
-                                centre_line=centre_line_of(sets) if memoryless else None, turn_band=turn_band)
+                                centre_line=centre_line_of(sets) if memoryless else None, turn_band=turn_band,
+                                e_p_cap=e_p_cap)
     return PolicyController(load_policy(agent), name=str(agent))
 
 

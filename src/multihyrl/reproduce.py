@@ -42,7 +42,7 @@ from .errors import MultiHyRLError
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
 from .hybrid.policies import Clutter
-from .hybrid.supervisor import TURN_BAND
+from .hybrid.supervisor import E_P_CAP, TURN_BAND
 from .learning.ppo import PPOConfig
 
 if TYPE_CHECKING:
@@ -107,6 +107,7 @@ class ExperimentsConfig:
     robustness_ics: str = "circle:7:20"
     compare: tuple[str, ...] = ("hybrid", "authors-hybrid")
     turn_band: float = TURN_BAND  # radians: every MultiHyRL agent's turn band (docs/METHOD.md §10.1; 0: the paper's)
+    e_p_cap: float = E_P_CAP  # metres: every MultiHyRL agent's distance cap (docs/METHOD.md §10.2; 0: off)
 
 
 @dataclass(frozen=True)
@@ -239,7 +240,7 @@ class Context:
             pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1 else self.dir(f"pi{q}") for q in (0, 1)}
             return (f"hybrid:pi0={pi[0] / 'agent.npz'},pi1={pi[1] / 'agent.npz'},"
                     f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else "")
-                    + _turn_band_of(self.cfg))
+                    + _supervisor_of(self.cfg))
         raise ValueError(name)
 
 
@@ -350,7 +351,7 @@ def run_select(ctx: Context) -> None:
 
     def agent(pair: tuple[int, int]) -> str:
         return (f"hybrid:pi0={pi_dir(ctx, 0, pair[0]) / 'agent.npz'},pi1={pi_dir(ctx, 1, pair[1]) / 'agent.npz'},"
-                f"sets={sets}" + _turn_band_of(ctx.cfg))
+                f"sets={sets}" + _supervisor_of(ctx.cfg))
 
     harnesses = {"facing": sel.layouts, **({"away": dataclasses.replace(sel.layouts, ics=sel.away_ics)}
                                             if sel.away_ics else {})}  # "facing" first: the rule reads it
@@ -462,7 +463,7 @@ def run_pi_curve(ctx: Context) -> None:
         return ctx.dir(f"pi{q}") / ("agent.npz" if final else f"snapshots/agent-u{u:05d}.npz")
 
     def agent(pair: tuple[int, int]) -> str:
-        return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}" + _turn_band_of(ctx.cfg)
+        return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}" + _supervisor_of(ctx.cfg)
 
     pairs = snapshot_pairs(ctx)
     compare = _compare_of(ctx.cfg)
@@ -503,28 +504,28 @@ STAGES: tuple[Stage, ...] = (
     Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1, *_seeds_key(c)), lambda ctx: _run_pi(ctx, 1),
           _run_pi.__doc__, trains=True, budget=lambda c: c.pi1.ppo.n_updates),
     Stage("select", ("partition", "pi0", "pi1"),
-          lambda c: (c.seed, c.env, c.pi_seeds, c.selection, c.experiments.turn_band), run_select, run_select.__doc__),
+          lambda c: (c.seed, c.env, c.pi_seeds, c.selection, _supervisor_key(c)), run_select, run_select.__doc__),
     Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
     Stage("fig6", ("normal", "partition", "pi0", "pi1", "select"),
-          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), c.experiments.turn_band), run_fig6,
+          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), _supervisor_key(c)), run_fig6,
           run_fig6.__doc__),
     Stage("fig9", ("normal", "partition", "pi0", "pi1", "select"),
-          lambda c: (c.seed, c.env, c.experiments.fig9, c.experiments.turn_band), run_fig9, run_fig9.__doc__),
+          lambda c: (c.seed, c.env, c.experiments.fig9, _supervisor_key(c)), run_fig9, run_fig9.__doc__),
     Stage("fig8", ("normal", "partition", "pi0", "pi1", "select"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
-                                                          c.experiments.fig8_gif_fps, c.experiments.turn_band),
+                                                          c.experiments.fig8_gif_fps, _supervisor_key(c)),
           run_fig8, run_fig8.__doc__),
     Stage("random_layouts", ("partition", "pi0", "pi1", "select"),
-          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c), c.experiments.turn_band),
+          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c), _supervisor_key(c)),
           run_random_layouts,
           run_random_layouts.__doc__),
     Stage("pi_curve", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates,
-                     _compare_of(c), c.experiments.turn_band), run_pi_curve,
+                     _compare_of(c), _supervisor_key(c)), run_pi_curve,
           run_pi_curve.__doc__),
     Stage("robustness", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
                      c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c),
-                     c.experiments.turn_band),
+                     _supervisor_key(c)),
           run_robustness, run_robustness.__doc__),
 )
 STAGE_NAMES = tuple(s.name for s in STAGES)
@@ -540,15 +541,24 @@ def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
     MultiHyRL ones with the configured turn band."""
     if cfg.env != PAPER:
         return ()
-    return tuple(name + (_turn_band_of(cfg).replace(",", ":", 1) if name in ("hybrid", "authors-hybrid") else "")
+    return tuple(name + (_supervisor_of(cfg).replace(",", ":", 1) if name in ("hybrid", "authors-hybrid") else "")
                  for name in cfg.experiments.compare)
 
 
-def _turn_band_of(cfg: ReproduceConfig) -> str:
-    """The agent-spec part `,turn_band=RAD` of the configured turn band ("" at the package default,
-    which the specs then take; the stages' keys hold the value either way)."""
-    band = cfg.experiments.turn_band
-    return "" if band == TURN_BAND else f",turn_band={band:g}"
+def _supervisor_of(cfg: ReproduceConfig) -> str:
+    """The agent-spec parts `,turn_band=RAD,e_p_cap=METRES` of the configured supervisor options
+    ("" for one at the package default, which the specs then take; the stages' keys hold the values
+    either way, `_supervisor_key`)."""
+    x = cfg.experiments
+    return ((f",turn_band={x.turn_band:g}" if x.turn_band != TURN_BAND else "")
+            + (f",e_p_cap={x.e_p_cap:g}" if x.e_p_cap != E_P_CAP else ""))
+
+
+def _supervisor_key(cfg: ReproduceConfig):
+    """The supervisor options in an evaluation stage's key (the turn band alone while the cap is 0,
+    so that keys made before the cap existed stay valid)."""
+    x = cfg.experiments
+    return x.turn_band if x.e_p_cap == 0 else (x.turn_band, x.e_p_cap)
 
 
 def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:

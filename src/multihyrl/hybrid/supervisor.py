@@ -17,7 +17,9 @@ Beyond the paper (docs/METHOD.md §10.1), `turn_band` adds a second hysteresis, 
 error: near e_theta = +-pi the wrapped error is discontinuous, so heading noise flips its sign
 from one sample to the next and with it the turn; inside the band |e_theta| > pi - turn_band the
 supervisor keeps the side it last saw, until a reading on the other side has stayed `TURN_SETTLE`
-samples (`held_heading_error`). `turn_band = 0` is the paper's supervisor exactly.
+samples (`held_heading_error`). `turn_band = 0` is the paper's supervisor exactly. `e_p_cap` (§10.2)
+saturates the distance e_p that pi_q sees at the largest one it was trained on (`capped_distance`);
+0, off, is the paper's.
 """
 
 from __future__ import annotations
@@ -116,6 +118,21 @@ def held_heading_error(vector, side, against, band: float, gate: float = TURN_GA
     return vector.at[..., 1].set(held), side, jnp.where(settled, 0, against).astype(jnp.int32)
 
 
+E_P_CAP = 0.0
+"""The default `e_p_cap` of the MultiHyRL agents (metres; 0: off, the paper's supervisor)."""
+
+
+def capped_distance(vector, cap: float):
+    """[e_p, e_theta] with e_p saturated at `cap` (docs/METHOD.md §10.2; cap 0: unchanged). The pi_q
+    are trained from starts at most `EnvConfig.start_setpoint_max` (6 m) from p*; farther, their e_p
+    input lies outside anything they saw, and from set points far behind the vehicle they were
+    measured to drive on out of the world. Capped, a far p* reads as one at the cap in the same
+    direction, so the policy steers as it learned to from there; nearer than the cap nothing changes."""
+    if cap <= 0:
+        return vector
+    return vector.at[..., 0].set(jnp.minimum(vector[..., 0], cap))
+
+
 def memoryless_mode(sets: Sets, centre_line, layout, setpoint, position, lam, t=0.0):
     """The ablation's q: the side of the partition's centre line y_c (Sec. 4.3) of the perceived
     position in the canonical frame of obstacle lambda: 0 above it (S4's side), 1 below. No
@@ -141,7 +158,8 @@ class HybridController:
     every sample from `memoryless_mode` (the side of the centre line), so the overlap of
     M^ext_0 and M^ext_1 no longer holds q; `centre_line` must then be `centre_line_of(sets)`.
     `turn_band` (radians, 0: off, the paper's supervisor) holds the sign of e_theta near +-pi
-    (`held_heading_error`).
+    (`held_heading_error`); `e_p_cap` (metres, 0: off) saturates the e_p the policies see
+    (`capped_distance`).
     """
 
     pi0: Policy
@@ -152,6 +170,7 @@ class HybridController:
     hysteresis: bool = True
     centre_line: jax.Array | None = None  # (3,) float32, for hysteresis=False
     turn_band: float = 0.0  # radians: the heading error's hysteresis band (0: off)
+    e_p_cap: float = 0.0  # metres: the largest e_p the policies see (0: off)
 
     def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
@@ -188,6 +207,7 @@ class HybridController:
             vector, side, against = held_heading_error(vector, logic.side, logic.against, self.turn_band)
             logic = logic._replace(side=side, against=against,
                                    turn_holds=logic.turn_holds + (vector[:, 1] != obs.vector[:, 1]))
+        vector = capped_distance(vector, self.e_p_cap)
         a0 = self.pi0.act_batch_last(obs.image_t, vector)
         a1 = self.pi1.act_batch_last(obs.image_t, vector)
         return jnp.where(logic.q[:, None] == 0, a0, a1), logic
@@ -199,4 +219,4 @@ class HybridController:
 
 
 jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets", "centre_line"],
-                                 meta_fields=["name", "jump", "hysteresis", "turn_band"])
+                                 meta_fields=["name", "jump", "hysteresis", "turn_band", "e_p_cap"])
