@@ -37,7 +37,7 @@ def test_quick_run_writes_every_stage_with_its_key_and_hashes(quick):
     enabled = [s.name for s in R.STAGES if R._enabled(s, R.QUICK)]
     assert set(prov["stages"]) == set(enabled) == set(R.STAGE_NAMES) - {"select"}  # one PPO seed: no selection
     assert prov["config"] == R.QUICK.to_json()
-    assert prov["format"] == R.FORMAT and prov["machine"]["cpus"] >= 1
+    assert prov["format"] == R.FORMAT and prov["machine"]["cpus"] >= 1 and "cpu_model" in prov["machine"]
     for name, stage in prov["stages"].items():
         record = json.loads((quick / name / "stage.json").read_text())
         assert record["key"] == stage["key"]

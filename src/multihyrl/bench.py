@@ -19,6 +19,20 @@ from . import env as E
 from .config import PAPER
 
 
+def cpu_model() -> str:
+    """The CPU's model name ('' where the OS does not say). XLA compiles for the host's instruction
+    set, so float results, and so trained agents, are bit-identical only on the same kind of CPU
+    (docs/NOTES.md, "Reproducibility across machines")."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def machine_info() -> dict:
     """Device, CPU count and library versions, recorded in every benchmark JSON."""
     import os
@@ -27,6 +41,7 @@ def machine_info() -> dict:
         "device": str(jax.devices()[0]),
         "platform": jax.default_backend(),
         "cpu_count": os.cpu_count(),
+        "cpu_model": cpu_model(),
         "machine": platform.machine(),
         "python": platform.python_version(),
         "versions": {"multihyrl": __version__, "jax": jax.__version__, "numpy": np.__version__},

@@ -793,12 +793,13 @@ def write_provenance(out: Path, cfg: ReproduceConfig, records: dict[str, dict], 
     """`provenance.json`: commit, configuration, per-stage keys, inputs, outputs and times, machine."""
     import jax
 
+    from .bench import cpu_model
     from .learning.checkpoint import git_commit
 
     by_name = {s.name: s for s in STAGES}
     doc = {"format": FORMAT, "version": __version__, "git_commit": git_commit(), "config": cfg.to_json(),
            "command": " ".join(["multihyrl", *sys.argv[1:]]) if sys.argv and sys.argv[0].endswith("multihyrl") else "",
-           "machine": {"platform": platform.platform(), "python": platform.python_version(),
+           "machine": {"platform": platform.platform(), "cpu_model": cpu_model(), "python": platform.python_version(),
                        "cpus": os.cpu_count(), "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]},
            "seconds": round(seconds, 1),
            "stages": {name: {"inputs": {i: outputs_digest(records[i]) for i in by_name[name].inputs if i in records},
