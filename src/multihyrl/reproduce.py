@@ -538,7 +538,7 @@ def _seeds_key(cfg: ReproduceConfig) -> tuple[int, ...]:
 
 def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
     """The shipped agents run beside the pipeline's (none with another environment than the paper's),
-    MultiHyRL ones with the configured turn band."""
+    MultiHyRL ones with the configured supervisor options (`_supervisor_of`)."""
     if cfg.env != PAPER:
         return ()
     return tuple(name + (_supervisor_of(cfg).replace(",", ":", 1) if name in ("hybrid", "authors-hybrid") else "")
