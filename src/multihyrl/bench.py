@@ -17,20 +17,7 @@ import numpy as np
 from . import __version__, layouts
 from . import env as E
 from .config import PAPER
-
-
-def cpu_model() -> str:
-    """The CPU's model name ('' where the OS does not say). XLA compiles for the host's instruction
-    set, so float results, and so trained agents, are bit-identical only on the same kind of CPU
-    (docs/NOTES.md, "Reproducibility across machines")."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.partition(":")[2].strip()
-    except OSError:
-        pass
-    return platform.processor()
+from .learning.checkpoint import cpu_model
 
 
 def machine_info() -> dict:

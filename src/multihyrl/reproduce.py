@@ -793,8 +793,7 @@ def write_provenance(out: Path, cfg: ReproduceConfig, records: dict[str, dict], 
     """`provenance.json`: commit, configuration, per-stage keys, inputs, outputs and times, machine."""
     import jax
 
-    from .bench import cpu_model
-    from .learning.checkpoint import git_commit
+    from .learning.checkpoint import cpu_model, git_commit
 
     by_name = {s.name: s for s in STAGES}
     doc = {"format": FORMAT, "version": __version__, "git_commit": git_commit(), "config": cfg.to_json(),

@@ -38,6 +38,22 @@ def params_hash(arrays: dict) -> str:
     return digest.hexdigest()
 
 
+def cpu_model() -> str:
+    """The CPU's model name ('' where the OS does not say). XLA compiles for the host's instruction
+    set, so float results, and so trained agents, are bit-identical only on the same kind of CPU
+    (docs/NOTES.md, "Reproducibility across machines")."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor()
+
+
 def git_commit() -> str | None:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
@@ -97,7 +113,7 @@ def save_model(path: str | Path, params: dict, fmt: str, **meta) -> Path:
     _save_npz(npz, arrays)
     info = {"format": fmt, "params_sha256": params_hash(arrays),
             "architecture": {k: list(v.shape) for k, v in sorted(arrays.items())}, "git_commit": git_commit(),
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), **meta}
+            "cpu_model": cpu_model(), "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"), **meta}
     info = seal(json.loads(json.dumps(info)))
     _atomic_write(sidecar, lambda tmp: tmp.write_text(json.dumps(info, indent=2) + "\n"))
     return npz
