@@ -1,9 +1,9 @@
 """Test-wide settings: JAX's persistent compilation cache is a fresh folder for each test run,
 shared by the xdist workers and the subprocesses tests start (inherited through the environment),
-and removed at the end. Tests neither touch the user's cache folder nor depend on what an earlier
-run left; within one run a program compiled once (e.g. the PPO update that a resume test runs
-again in a subprocess) is loaded, not compiled again. A cached program is the same XLA
-executable, so results do not change."""
+and removed at the end (a `JAX_COMPILATION_CACHE_DIR` already set is used as it is). Tests neither
+touch the CLI's cache folder nor depend on what an earlier run left; within one run a program
+compiled once (e.g. the PPO update that a resume test runs again in a subprocess) is loaded, not
+compiled again. A cached program is the same XLA executable, so results do not change."""
 
 import atexit
 import os
