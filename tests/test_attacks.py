@@ -74,7 +74,7 @@ def test_switch_forces_a_q_jump_where_the_box_allows(hybrid):
     attack = SwitchAttack(eps_p=0.3, eps_xi=0.0, layout=layout, setpoint=layout.schedule(), random_candidates=32)
     logic = HybridLogic(q=jnp.int32(0), lam=jnp.int32(lam), key=jax.random.PRNGKey(1), q_switches=jnp.int32(0),
                         lambda_switches=jnp.int32(0), side=jnp.int32(0), turn_holds=jnp.int32(0),
-                        against=jnp.int32(0))
+                        against=jnp.int32(0), relative=jnp.zeros(2, jnp.float32))
     dp, _ = attack.perturbation(5, jax.random.PRNGKey(2), position, jnp.float32(0.0), hybrid, logic)
     seen = np.asarray(sets.members(layout, target, (position + dp)[None]))[0]
     assert seen[1, lam] and not seen[0, lam]  # q must jump to 1 there
@@ -96,7 +96,8 @@ def test_the_ablation_q_depends_on_the_perceived_position_alone():
         logic = HybridLogic(q=jnp.full(n, q_before, jnp.int32), lam=jnp.full(n, 2, jnp.int32),
                             key=jax.random.split(jax.random.PRNGKey(3), n), q_switches=jnp.zeros(n, jnp.int32),
                             lambda_switches=jnp.zeros(n, jnp.int32), side=jnp.zeros(n, jnp.int32),
-                            turn_holds=jnp.zeros(n, jnp.int32), against=jnp.zeros(n, jnp.int32))
+                            turn_holds=jnp.zeros(n, jnp.int32), against=jnp.zeros(n, jnp.int32),
+                            relative=jnp.zeros((n, 2), jnp.float32))
         after = ablation._jump(logic, points, 0.0, layout, jnp.zeros(2))
         expected = memoryless_mode(ablation.sets, ablation.centre_line, layout, jnp.zeros(2), points, after.lam)
         np.testing.assert_array_equal(np.asarray(after.q), np.asarray(expected))

@@ -154,6 +154,42 @@ def test_a_held_side_gives_way_to_a_crossing_that_stays():
         assert int(side) == 1 and float(vector[1]) > 0
 
 
+def test_a_new_set_point_forgets_the_held_side():
+    """§10.1: a side held for one p* is not kept for the next. The controller holds s = +1 with p*
+    ahead, then p* jumps behind the vehicle so that e_theta reads just past -pi + band: without
+    the reset the band would hand pi_q +pi (the old side); with it the measured sign is used.
+    Motion and noise (a change of p - p* within SETPOINT_JUMP) keep the side."""
+    from multihyrl.config import EVAL
+    from multihyrl.experiments import make_controller
+    from multihyrl.hybrid.supervisor import SETPOINT_JUMP, new_setpoint
+    from multihyrl.sim.simulate import perceive
+
+    a, b = jnp.asarray([[0.0, 0.0]]), jnp.asarray([[0.3, -0.4]])
+    assert not bool(new_setpoint(b, a)[0]) and bool(new_setpoint(b * 2 * SETPOINT_JUMP / 0.5, a)[0])
+    layout = layouts.load("paper-4")
+    band = make_controller("hybrid:turn_band=0.5")
+    position, heading = jnp.asarray([[-6.0, 0.0]], jnp.float32), jnp.asarray([0.0], jnp.float32)
+    ahead = jnp.asarray([2.0, 0.0], jnp.float32)  # e_theta = 0, then a small positive error
+    logic = band.init(KEY[None], position, heading, layout, ahead)
+    for th in (0.0, 0.2):
+        heading = jnp.asarray([th], jnp.float32)
+        obs = perceive(layout, ahead, position, heading, 0.0, EVAL)
+        _, logic = band.act(logic, obs, position, heading, 0.0, layout, ahead)
+    assert int(logic.side[0]) == -1 or int(logic.side[0]) == 1
+    held = int(logic.side[0])
+    # p* now behind, on the side that reads e_theta of the other sign, inside the band
+    angle = np.pi - 0.2 if held < 0 else -(np.pi - 0.2)
+    behind = position[0] + 5.0 * jnp.asarray([np.cos(0.2 + angle), np.sin(0.2 + angle)], jnp.float32)
+    obs = perceive(layout, behind, position, heading, 0.0, EVAL)
+    assert np.sign(float(obs.vector[0, 1])) == -held and abs(float(obs.vector[0, 1])) > np.pi - 0.5
+    _, after = band.act(logic, obs, position, heading, 0.0, layout, behind)
+    assert int(after.side[0]) == -held and int(after.turn_holds[0]) == int(logic.turn_holds[0])
+    # the same reading without the jump (p - p* unchanged from the last sample) keeps the side
+    _, kept = band.act(after._replace(side=jnp.asarray([held], jnp.int32)), obs, position, heading, 0.0, layout,
+                       behind)
+    assert int(kept.side[0]) == held and int(kept.turn_holds[0]) == int(after.turn_holds[0]) + 1
+
+
 def test_capped_distance_saturates_e_p_only_beyond_the_cap():
     """§10.2: e_p above the cap reads as the cap, e_theta untouched; at or below it, and with the
     cap off (0), the vector is unchanged."""

@@ -47,6 +47,7 @@ class HybridLogic(NamedTuple):
     side: jax.Array  # (B,) int32 in {-1, 0, 1}: the held sign of e_theta (0: none yet; `held_heading_error`)
     turn_holds: jax.Array  # (B,) int32: samples at which the held side overrode the measured sign
     against: jax.Array  # (B,) int32: consecutive samples measured on the other side of the held one
+    relative: jax.Array  # (B, 2) float32: the perceived p - p* at the last sample (`new_setpoint`)
 
 
 JUMP_MAPS = ("eq11", "eq37")
@@ -92,6 +93,18 @@ TURN_GATE = 1.0
 TURN_SETTLE = 3
 """Samples: a held side gives way after this many consecutive measurements of the other sign
 (0.15 s): a crossing of the wrap that stays is the vehicle's own; chatter flips back sooner."""
+
+
+SETPOINT_JUMP = 1.0
+"""Metres: a change of the perceived p - p* larger than this from one sample to the next is a new
+set point (App. C.1's switch, a grab in capture the flag), not motion: the vehicle covers at most
+0.05 m per sample, and eq. 15's eps_p = 0.2 moves the reading by at most 2 sqrt(2) 0.2 = 0.57 m."""
+
+
+def new_setpoint(relative, last_relative, jump: float = SETPOINT_JUMP):
+    """(B,) bool: the set point moved since the last sample (docs/METHOD.md §10.1). relative and
+    last_relative (B, 2) are the perceived p - p* now and at the last sample."""
+    return jnp.linalg.norm(relative - last_relative, axis=-1) > jump
 
 
 def held_heading_error(vector, side, against, band: float, gate: float = TURN_GATE, settle: int = TURN_SETTLE):
@@ -197,15 +210,18 @@ class HybridController:
                             lam=jax.vmap(lambda k: jax.random.randint(k, (), 0, layout.n_obstacles))(k_l).astype(
                                 jnp.int32),
                             key=k_next, q_switches=zeros, lambda_switches=zeros, side=zeros, turn_holds=zeros,
-                            against=zeros)
+                            against=zeros, relative=(position - setpoint).astype(jnp.float32))
         return self._jump(logic, position, 0.0, layout, setpoint)._replace(q_switches=zeros, lambda_switches=zeros)
 
     def act(self, logic: HybridLogic, obs, position, heading, t, layout, setpoint):
         logic = self._jump(logic, position, t, layout, setpoint)
         vector = obs.vector
         if self.turn_band > 0:
-            vector, side, against = held_heading_error(vector, logic.side, logic.against, self.turn_band)
-            logic = logic._replace(side=side, against=against,
+            relative = (position - setpoint).astype(jnp.float32)
+            fresh = new_setpoint(relative, logic.relative)  # a side held for the old p* is forgotten
+            vector, side, against = held_heading_error(vector, jnp.where(fresh, 0, logic.side),
+                                                       jnp.where(fresh, 0, logic.against), self.turn_band)
+            logic = logic._replace(side=side, against=against, relative=relative,
                                    turn_holds=logic.turn_holds + (vector[:, 1] != obs.vector[:, 1]))
         vector = capped_distance(vector, self.e_p_cap)
         a0 = self.pi0.act_batch_last(obs.image_t, vector)
