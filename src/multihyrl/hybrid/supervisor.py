@@ -79,11 +79,12 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
     return q_new, lam_new
 
 
-TURN_BAND = 0.0
-"""The default `turn_band` of the MultiHyRL agents (radians): 0, the paper's supervisor. 0.5 (chosen
-on the random layouts of seeds 6001+) cuts the failures from starts facing away from p* about 5x,
-but costs App. C.1 17 of 1,200 arrivals without noise and has one collision on the reported random
-layouts where 0 has none (docs/NOTES.md, "The turn band"), so it is an option, not the default."""
+TURN_BAND = 0.5
+"""The default `turn_band` of the MultiHyRL agents (radians; 0: the paper's supervisor). 0.5 was chosen
+on the random layouts of seeds 6001+ and made the default by docs/results/clutter/RULE.md, Rule 11,
+scored on fresh random layouts: from starts facing away from p* 35 failures of 5,280 against 840
+without it, from p* 9 m behind 13 of 1,600 against 208, every other count the same or better
+(docs/METHOD.md §10.1, docs/NOTES.md "The turn band")."""
 
 
 TURN_GATE = 1.0
@@ -170,7 +171,7 @@ class HybridController:
     `hysteresis=False` is the ablation: the same policies, sets and focus rule, but q taken at
     every sample from `memoryless_mode` (the side of the centre line), so the overlap of
     M^ext_0 and M^ext_1 no longer holds q; `centre_line` must then be `centre_line_of(sets)`.
-    `turn_band` (radians, 0: off, the paper's supervisor) holds the sign of e_theta near +-pi
+    `turn_band` (radians; default `TURN_BAND`, 0: the paper's supervisor) holds the sign of e_theta near +-pi
     (`held_heading_error`); `e_p_cap` (metres, 0: off) saturates the e_p the policies see
     (`capped_distance`).
     """
@@ -182,8 +183,8 @@ class HybridController:
     jump: str = "eq11"  # JUMP_MAPS
     hysteresis: bool = True
     centre_line: jax.Array | None = None  # (3,) float32, for hysteresis=False
-    turn_band: float = 0.0  # radians: the heading error's hysteresis band (0: off)
-    e_p_cap: float = 0.0  # metres: the largest e_p the policies see (0: off)
+    turn_band: float = TURN_BAND  # radians: the heading error's hysteresis band (0: off, the paper's)
+    e_p_cap: float = E_P_CAP  # metres: the largest e_p the policies see (0: off)
 
     def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
