@@ -155,14 +155,18 @@ def test_a_held_side_gives_way_to_a_crossing_that_stays():
 
 
 def test_a_new_set_point_forgets_the_held_side():
-    """§10.1: a side held for one p* is not kept for the next. The controller holds s = +1 with p*
-    ahead, then p* jumps behind the vehicle so that e_theta reads just past -pi + band: without
-    the reset the band would hand pi_q +pi (the old side); with it the measured sign is used.
-    Motion and noise (a change of p - p* within SETPOINT_JUMP) keep the side."""
+    """§10.1: a side held for one p* is not kept for the next. The controller holds a side s with p*
+    ahead, then p* jumps behind the vehicle so that e_theta reads inside the band on the other
+    side: without the reset the band would hand pi_q s pi (the old side); with it the measured sign
+    is used. Motion and noise (a change of p - p* within SETPOINT_JUMP) keep the side. The band is
+    the package default (Rule 11)."""
     from multihyrl.config import EVAL
     from multihyrl.experiments import make_controller
-    from multihyrl.hybrid.supervisor import SETPOINT_JUMP, new_setpoint
+    from multihyrl.hybrid.supervisor import SETPOINT_JUMP, TURN_BAND, new_setpoint
     from multihyrl.sim.simulate import perceive
+
+    assert make_controller("hybrid").turn_band == TURN_BAND == 0.5
+    assert make_controller("hybrid:turn_band=0").turn_band == 0.0
 
     a, b = jnp.asarray([[0.0, 0.0]]), jnp.asarray([[0.3, -0.4]])
     assert not bool(new_setpoint(b, a)[0]) and bool(new_setpoint(b * 2 * SETPOINT_JUMP / 0.5, a)[0])
@@ -175,8 +179,8 @@ def test_a_new_set_point_forgets_the_held_side():
         heading = jnp.asarray([th], jnp.float32)
         obs = perceive(layout, ahead, position, heading, 0.0, EVAL)
         _, logic = band.act(logic, obs, position, heading, 0.0, layout, ahead)
-    assert int(logic.side[0]) == -1 or int(logic.side[0]) == 1
     held = int(logic.side[0])
+    assert held in (-1, 1)
     # p* now behind, on the side that reads e_theta of the other sign, inside the band
     angle = np.pi - 0.2 if held < 0 else -(np.pi - 0.2)
     behind = position[0] + 5.0 * jnp.asarray([np.cos(0.2 + angle), np.sin(0.2 + angle)], jnp.float32)
