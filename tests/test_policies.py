@@ -8,7 +8,7 @@ import pytest
 from multihyrl import layouts
 from multihyrl import sets as S
 from multihyrl.artifacts import ROOT
-from multihyrl.hybrid.policies import set_clearance, set_task
+from multihyrl.hybrid.policies import Clutter, set_clearance, set_task
 
 pytestmark = pytest.mark.skipif(not (ROOT / "sets" / "sets.npz").exists(), reason="sets not shipped")
 
@@ -48,6 +48,20 @@ def test_critical_start_fraction(sets):
     assert np.all(near(only)) and np.all(np.asarray(sets.in_canonical(1, jnp.asarray(only))))
     with pytest.raises(ValueError):
         set_task(sets, 0, critical_start_fraction=1.5)
+
+
+def test_far_start_fraction(sets):
+    far_only, heading = _starts(set_task(sets, 0, far_start_fraction=1.0, clutter=Clutter(max_partners=3)))
+    distance = np.linalg.norm(far_only, axis=1)  # p* is the origin
+    assert np.all(distance > 6.0) and np.all(np.abs(far_only) < 9.0)  # beyond start_setpoint_max, in the box
+    assert distance.max() > 9.0  # reaches towards the box's corners
+    assert np.all(np.asarray(sets.in_canonical(0, jnp.asarray(far_only))))
+    off = np.angle(np.exp(1j * (heading - np.arctan2(-far_only[:, 1], -far_only[:, 0]))))
+    assert np.all(np.abs(off) <= np.pi / 2 + 1e-5)
+    mixed, _ = _starts(set_task(sets, 1, far_start_fraction=0.25))
+    assert 0.18 < (np.linalg.norm(mixed, axis=1) > 6.0).mean() < 0.32
+    with pytest.raises(ValueError):
+        set_task(sets, 0, far_start_fraction=-0.1)
 
 
 def test_clearance_is_zero_outside_the_set(sets):

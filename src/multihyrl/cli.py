@@ -211,12 +211,13 @@ def cmd_train_hybrid(args) -> None:
     init_params, init_info = (None, {}) if args.init == "none" else load_agent(agent_path(args.init))
     clutter = Clutter(max_partners=args.clutter)
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
-                    set_barrier=args.set_barrier, clutter=clutter)
+                    set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
-                       "set_barrier": args.set_barrier, "clutter": clutter.to_dict()})
+                       "set_barrier": args.set_barrier, "clutter": clutter.to_dict(),
+                       "far_start_fraction": args.far_start_fraction})
 
 
 def cmd_train_adversary(args) -> None:
@@ -622,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--critical-start-fraction", type=FRACTION, default=0.0, metavar="F",
                    help="fraction of starts drawn near the critical points (default 0: uniform on M^ext_q, "
                         "docs/METHOD.md §12)")
+    p.add_argument("--far-start-fraction", type=FRACTION, default=0.0, metavar="G",
+                   help="fraction of starts drawn on M^ext_q farther from p* than the paper's 6 m, up to the "
+                        "start box's corners (default 0: the paper's starts; docs/METHOD.md §12.4)")
     p.add_argument("--set-barrier", choices=["inside", "outside"], default="inside",
                    help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
                         "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "

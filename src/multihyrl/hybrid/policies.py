@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -146,9 +147,23 @@ class ClutteredTask(Task):
         return jnp.moveaxis(row_room, 0, 1), jnp.moveaxis(col_sq, 0, 1)  # (k, B, n_res)
 
 
+def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER):
+    """A start uniform on the far region (docs/METHOD.md §12.4): the points of the start box
+    [-start_box, start_box]^2 farther from p* than `start_setpoint_max` (up to the box's corners)
+    that pass the training start test and `inside` (membership of M^ext_q)."""
+    reach = math.sqrt(2) * env.start_box
+    far_env = env.replace(start_setpoint_max=reach)
+
+    def accept(cand):
+        return (E.valid_start(cand, params, far_env) & inside(cand)
+                & jnp.all(jnp.abs(cand) < env.start_box, axis=-1))
+
+    return E.sample_annulus(key, params.setpoint, env.start_setpoint_max, reach, accept, 4 * env.start_candidates)
+
+
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
              critical_start_fraction: float = 0.0, set_barrier: str = "inside",
-             clutter: Clutter = Clutter()) -> Task:
+             clutter: Clutter = Clutter(), far_start_fraction: float = 0.0) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
     Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
@@ -156,11 +171,17 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     the disc of radius rho around a random critical point (inside M^sigma, hence in the
     overlap, on both sides of the centre line), the same support but more weight on the
     region where pi_q must commit to one side. f = 0 is the authors' distribution (docs/METHOD.md §12).
+    With `far_start_fraction` g > 0, a fraction g of the starts is drawn instead from the far
+    region: uniform on M^ext_q within the start box, farther from p* than
+    `EnvConfig.start_setpoint_max` (the set points farther than the paper's training starts, as in
+    capture the flag; docs/METHOD.md §12.4).
     With `clutter.max_partners` > 0 the episodes also hold partner obstacles (`Clutter`), drawn
     before the start, which must then be valid in the cluttered layout.
     """
-    if not 0.0 <= critical_start_fraction <= 1.0:
-        raise ValueError(f"critical_start_fraction must be in [0, 1], got {critical_start_fraction}")
+    for name, fraction in (("critical_start_fraction", critical_start_fraction),
+                           ("far_start_fraction", far_start_fraction)):
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {fraction}")
     if set_barrier not in SET_BARRIERS:
         raise ValueError(f"set_barrier must be one of {SET_BARRIERS}, got {set_barrier!r}")
     outside_grid = None
@@ -199,6 +220,10 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
             centre = critical[jax.random.randint(k_pick, (), 0, critical.shape[0])]
             near_critical = E.sample_annulus(k_crit, centre, 0.0, sets.partition.rho, accept, 4 * env.start_candidates)
             position = jnp.where(jax.random.uniform(k_mix) < critical_start_fraction, near_critical, position)
+        if far_start_fraction > 0:
+            k_mix, k_far = jax.random.split(jax.random.fold_in(key, 3))
+            far = far_start(k_far, here, lambda cand: sets.distance_to_boundary(q, cand) > 0, env)
+            position = jnp.where(jax.random.uniform(k_mix) < far_start_fraction, far, position)
         heading = E.wrap_angle(E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread))
         if cluttered:
             return ClutteredState(position=position, heading=heading, step=jnp.int32(0), partners=partners)
