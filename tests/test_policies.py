@@ -114,7 +114,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     out = tmp_path / "pi1"
     args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
             "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
-            "--critical-start-fraction", "0.5"]
+            "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
     # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
@@ -127,7 +127,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     assert not all(np.array_equal(final[k], first[k]) for k in final)
     shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
-    assert info["init_from"] == "normal" and info["steps"] == 512
+    assert info["init_from"] == "normal" and info["steps"] == 512 and info["far_start_fraction"] == 0.25
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args[:-1] + ["1.5"])
     assert exc.value.code == 2
