@@ -202,3 +202,30 @@ def test_agent_and_layout_names_do_not_cost_a_compile():
     assert _simulate_jit._cache_size() == size
     assert ev_b.layout.name == "renamed" and ev_a.agent == "first"
     np.testing.assert_array_equal(ev_a.raw.outcome, ev_b.raw.outcome)
+
+
+def test_hybrid_variants_share_one_compile():
+    """The focus rule's band and the hysteresis flag are data, and `evaluate` reduces the sets to
+    what a simulation reads: MultiHyRL, its band rule, its ablation and the authors' sets (whose
+    partition differs only in build-only constants) run one compiled simulation, and still differ."""
+    from multihyrl.experiments import make_controller
+    from multihyrl.hybrid.supervisor import HybridController
+
+    layout = layouts.load("paper-4")
+    cfg = SimConfig(horizon=200)
+    starts = np.array([[-6.0, 0.5, 0.0], [-5.0, -1.0, 0.3]], np.float32)
+    runs = {}
+    for spec in ("hybrid", "hybrid:band=0.85", "hybrid:hysteresis=off", "authors-hybrid"):
+        runs[spec] = evaluate(make_controller(spec), layout, [SquareWave(0.2, 0.0)], starts, cfg=cfg)
+        if spec == "hybrid":
+            size = _simulate_jit._cache_size()
+    assert _simulate_jit._cache_size() == size
+    final = {spec: np.asarray(ev.raw.final_position) for spec, ev in runs.items()}
+    assert not np.array_equal(final["hybrid"], final["authors-hybrid"])
+    assert not np.array_equal(final["hybrid"], final["hybrid:hysteresis=off"])
+    lam = {spec: np.asarray(ev.raw.stats["lambda_switches"]) for spec, ev in runs.items()}
+    assert not (np.array_equal(final["hybrid"], final["hybrid:band=0.85"]) and np.array_equal(lam["hybrid"],
+                                                                                             lam["hybrid:band=0.85"]))
+    hybrid = make_controller("hybrid")
+    with pytest.raises(ValueError, match="centre_line"):
+        HybridController(hybrid.pi0, hybrid.pi1, hybrid.sets, hysteresis=False)

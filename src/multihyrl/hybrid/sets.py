@@ -80,6 +80,18 @@ class Sets:
         grid = jnp.take(self.distance, jnp.asarray(q, jnp.int32), axis=0)
         return self._lookup(grid, self.distance_extent, positions)
 
+    def for_simulation(self) -> "Sets":
+        """The same sets with the partition's build-only constants at their defaults. A simulation
+        reads only the canonical frame (`obstacle`, `setpoint`) and the cache grid's extent;
+        the rest (SVM, smoothing, S1-S5 options) made the label grid and is static, so sets that
+        differ only there (the authors' and ours) would otherwise compile apart."""
+        import dataclasses
+
+        p = self.partition
+        frame = PartitionConfig(obstacle=p.obstacle, obstacle_radius=p.obstacle_radius, setpoint=p.setpoint,
+                                rho=p.rho, cache_resolution=p.cache_resolution, cache_extent=p.cache_extent)
+        return self if frame == p else dataclasses.replace(self, partition=frame)
+
     # ------------------------------------------------------------------ any layout
     def with_band(self, band: float) -> "Sets":
         """The same sets under the focus rule with an overlap band of `band` metres (0: the
@@ -152,8 +164,8 @@ class Sets:
         return path
 
 
-jax.tree_util.register_dataclass(Sets, data_fields=["labels", "distance", "critical_points"],
-                                 meta_fields=["partition", "voronoi", "distance_extent"])
+jax.tree_util.register_dataclass(Sets, data_fields=["labels", "distance", "critical_points", "voronoi"],
+                                 meta_fields=["partition", "distance_extent"])
 
 
 @dataclass(frozen=True)

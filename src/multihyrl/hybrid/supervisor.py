@@ -60,8 +60,8 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
     """G of eq. 11 (or eq. 37) for one episode. members (2, N) bool: p' in M^ext_{q,l}.
 
     Returns (q+, lambda+). If p' lies in no focus set (the sets do not cover it) the logic
-    keeps its values. Gamma is uniform among the admissible obstacles, or, given `nearest` (the
-    band rule of `voronoi`), that obstacle.
+    keeps its values. Gamma is uniform among the admissible obstacles, or, given `nearest` >= 0
+    (the band rule of `voronoi`), that obstacle (`nearest` = -1: uniform, as without it).
     """
     if variant not in JUMP_MAPS:
         raise ValueError(f"jump map '{variant}': expected one of {JUMP_MAPS}")
@@ -70,7 +70,9 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
     n = focus.shape[0]
     # Gamma: uniform among the admissible obstacles (random priorities, the largest admissible wins)
     priority = jnp.where(focus, jax.random.uniform(key, (n,)), -1.0)
-    gamma = jnp.where(jnp.any(focus), jnp.argmax(priority) if nearest is None else nearest, lam)
+    uniform = jnp.argmax(priority)
+    pick = uniform if nearest is None else jnp.where(nearest >= 0, nearest, uniform)  # -1: no nearest rule
+    gamma = jnp.where(jnp.any(focus), pick, lam)
     lam_new = jnp.where(keep_focus, lam, gamma).astype(jnp.int32)
     lam_q = lam_new if variant == "eq11" else lam  # the obstacle whose D^hyst decides q
     in_q = members[q, lam_q]
@@ -151,7 +153,11 @@ def memoryless_mode(sets: Sets, centre_line, layout, setpoint, position, lam, t=
     """The ablation's q: the side of the partition's centre line y_c (Sec. 4.3) of the perceived
     position in the canonical frame of obstacle lambda: 0 above it (S4's side), 1 below. No
     memory and no overlap: the value depends on the perceived position (and lambda) alone."""
-    centre = jnp.take(layout.centres_at(t), lam, axis=-2)
+    centres, lam = layout.centres_at(t), jnp.asarray(lam)
+    if centres.ndim == 2:
+        centre = jnp.take(centres, lam, axis=-2)
+    else:  # one layout per position (capture the flag): obstacle lam of each
+        centre = jnp.take_along_axis(centres, lam[..., None, None], axis=-2)[..., 0, :]
     canon = transform(centre, setpoint, position, sets.partition.obstacle, sets.partition.setpoint)
     return (canon[..., 1] < jnp.polyval(centre_line, canon[..., 0])).astype(jnp.int32)
 
@@ -186,19 +192,23 @@ class HybridController:
     turn_band: float = TURN_BAND  # radians: the heading error's hysteresis band (0: off, the paper's)
     e_p_cap: float = E_P_CAP  # metres: the largest e_p the policies see (0: off)
 
+    def __post_init__(self):
+        if isinstance(self.hysteresis, bool) and not self.hysteresis and self.centre_line is None:
+            raise ValueError("hysteresis=False needs centre_line=centre_line_of(sets)")
+        if self.centre_line is None:  # unused with hysteresis; an array keeps one pytree structure
+            object.__setattr__(self, "centre_line", jnp.zeros(3, jnp.float32))
+
     def _jump(self, logic: HybridLogic, position, t, layout, setpoint) -> HybridLogic:
+        # `sets.voronoi.band` and `hysteresis` are data (traced), so the focus rules and the ablation
+        # share one compilation; each branch is computed and the flag selects
         members = self.sets.members(layout, setpoint, position, t)  # (B, 2, N)
         keys = jax.vmap(lambda k: jax.random.split(k, 2))(logic.key)
-        if self.sets.voronoi.nearest_first:
-            nearest = jnp.argmin(boundary_gaps(layout.centres_at(t), layout.radii, position), axis=-1)
-            q, lam = jax.vmap(lambda m, q, l, k, n: jump_map(m, q, l, k, self.jump, n))(
-                members, logic.q, logic.lam, keys[:, 0], nearest)
-        else:
-            q, lam = jax.vmap(lambda m, q, l, k: jump_map(m, q, l, k, self.jump))(
-                members, logic.q, logic.lam, keys[:, 0])
-        if not self.hysteresis:
-            q = jax.vmap(lambda p, l: memoryless_mode(self.sets, self.centre_line, layout, setpoint, p, l, t))(
-                position, lam)
+        nearest = jnp.where(self.sets.voronoi.nearest_first,
+                            jnp.argmin(boundary_gaps(layout.centres_at(t), layout.radii, position), axis=-1), -1)
+        q, lam = jax.vmap(lambda m, q, l, k, n: jump_map(m, q, l, k, self.jump, n))(
+            members, logic.q, logic.lam, keys[:, 0], nearest)
+        memoryless = memoryless_mode(self.sets, self.centre_line, layout, setpoint, position, lam, t)
+        q = jnp.where(self.hysteresis, q, memoryless)
         return logic._replace(q=q, lam=lam, key=keys[:, 1], q_switches=logic.q_switches + (q != logic.q),
                               lambda_switches=logic.lambda_switches + (lam != logic.lam))
 
@@ -235,5 +245,5 @@ class HybridController:
                 "final_q": logic.q, "final_lambda": logic.lam, **held}
 
 
-jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets", "centre_line"],
-                                 meta_fields=["name", "jump", "hysteresis", "turn_band", "e_p_cap"])
+jax.tree_util.register_dataclass(HybridController, data_fields=["pi0", "pi1", "sets", "hysteresis", "centre_line"],
+                                 meta_fields=["name", "jump", "turn_band", "e_p_cap"])

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -42,9 +43,14 @@ class VoronoiConfig:
     band: float = 0.0  # beta (m) of the band rule; 0 = the paper's relaxed rule
 
     @property
-    def nearest_first(self) -> bool:
-        """Whether Gamma picks the nearest obstacle (the band rule) instead of a uniform choice."""
+    def nearest_first(self):
+        """Whether Gamma picks the nearest obstacle (the band rule) instead of a uniform choice
+        (a bool; a traced one inside a jitted function, where `band` is data)."""
         return self.band > 0
+
+
+jax.tree_util.register_dataclass(VoronoiConfig, data_fields=["band"],
+                                 meta_fields=["margin_factor", "circle_points", "clearance"])
 
 
 def _nearest(scores):
@@ -61,12 +67,17 @@ def relaxed_cells(centres, radii, positions, cfg: VoronoiConfig = VoronoiConfig(
     centres = jnp.asarray(centres, jnp.float32)
     radii = jnp.broadcast_to(jnp.asarray(radii, jnp.float32), centres.shape[:-1])
     positions = jnp.asarray(positions, jnp.float32)
+    gaps = boundary_gaps(centres, radii, positions)
+    within_band = gaps <= jnp.min(gaps, axis=-1, keepdims=True) + cfg.band
+    # `band` is data (traced): both rules share one compilation, and band > 0 picks the band rule
+    return jnp.where(jnp.asarray(cfg.band) > 0, within_band, _relaxed(centres, radii, positions, cfg))
+
+
+def _relaxed(centres, radii, positions, cfg: VoronoiConfig):
+    """The relaxed Voronoi rule of App. B.3: bool (..., N)."""
     n = centres.shape[-2]
     px, py = positions[..., 0], positions[..., 1]
     cx, cy = centres[..., 0], centres[..., 1]
-    if cfg.band > 0:
-        gaps = boundary_gaps(centres, radii, positions)
-        return gaps <= jnp.min(gaps, axis=-1, keepdims=True) + cfg.band
     d2, nearest = _nearest([(px - cx[..., m]) ** 2 + (py - cy[..., m]) ** 2 for m in range(n)])
     d_min = jnp.sqrt(d2)
     r_nearest = jnp.take_along_axis(jnp.broadcast_to(radii, positions.shape[:-1] + (n,)), nearest[..., None],

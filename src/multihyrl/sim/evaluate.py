@@ -104,12 +104,15 @@ def episode_json(arr: Episodes, j: int, extra=()) -> dict:
 
 def anonymous(obj):
     """`obj` with every `name` field blanked, nested controllers, policies, attacks and layouts
-    included. Names label results and take no part in the computation, but they are static pytree
-    fields: without this, every agent and layout of the same shapes would compile its own simulation."""
+    included, and sets reduced to what a simulation reads (`Sets.for_simulation`). Names label
+    results and take no part in the computation, but they are static pytree fields: without this,
+    every agent and layout of the same shapes would compile its own simulation."""
     if isinstance(obj, Layout):
         return unnamed(obj)
     if not dataclasses.is_dataclass(obj) or isinstance(obj, type):
         return obj
+    if hasattr(obj, "for_simulation"):
+        obj = obj.for_simulation()
     changes = {}
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
