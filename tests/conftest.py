@@ -45,3 +45,13 @@ def _free_compiled_code():
     import jax
 
     jax.clear_caches()
+
+
+LONGEST_MODULES = ("test_reproduce.py",)
+"""Modules scheduled first: `--dist loadfile` hands modules to the two workers in collection order,
+and the longest one (the end-to-end `reproduce --quick`, about 4-5 minutes) started last would run
+alone at the end while the other worker idles."""
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: item.path.name not in LONGEST_MODULES)  # stable: the rest keeps its order
