@@ -8,7 +8,7 @@ import pytest
 from multihyrl import layouts
 from multihyrl import sets as S
 from multihyrl.artifacts import ROOT
-from multihyrl.hybrid.policies import Clutter, set_clearance, set_task
+from multihyrl.hybrid.policies import Clutter, Pursuit, moving_set_clearance, set_clearance, set_task, setpoint_at
 
 pytestmark = pytest.mark.skipif(not (ROOT / "sets" / "sets.npz").exists(), reason="sets not shipped")
 
@@ -64,6 +64,65 @@ def test_far_start_fraction(sets):
         set_task(sets, 0, far_start_fraction=-0.1)
 
 
+def test_pursuit_moves_the_setpoint_away_from_the_obstacle(sets):
+    """A moving p* (docs/METHOD.md §12.5): speeds in [0, V], directions within pi/2 of away from the
+    obstacle, paths clear of the partners; the observation and "reached" follow the current p*."""
+    from multihyrl import env as E
+    from multihyrl.config import PAPER
+
+    task = set_task(sets, 0, clutter=Clutter(max_partners=3), pursuit=Pursuit(fraction=1.0, max_speed=0.6))
+    states = jax.jit(jax.vmap(task.initial_state))(jax.random.split(jax.random.PRNGKey(3), 2000))
+    drift, partners = np.asarray(states.drift), np.asarray(states.partners)
+    speed = np.linalg.norm(drift, axis=1)
+    moving = speed > 0
+    assert speed.max() <= 0.6 + 1e-6 and 0.7 < moving.mean() < 1.0  # some paths are refused (partners)
+    assert np.all(drift[moving, 0] >= -1e-6)  # the obstacle is at (-2, 0), p* at the origin: away is +x
+    o3 = np.sqrt(2) * PAPER.w_bev / 2 + PAPER.obstacle_radius
+    path = drift[:, None, :] * np.linspace(0, PAPER.horizon * PAPER.dt, 11)[None, :, None]  # (B, K, 2)
+    gap = np.linalg.norm(path[:, :, None] - partners[:, None], axis=-1).min(axis=(1, 2))
+    assert np.all(gap[moving] > o3)
+    # mixing: about half of the episodes move at fraction 0.5 (a few refused)
+    half = set_task(sets, 1, pursuit=Pursuit(fraction=0.5))
+    drift_half = np.asarray(jax.vmap(half.initial_state)(jax.random.split(jax.random.PRNGKey(4), 2000)).drift)
+    assert 0.4 < (np.linalg.norm(drift_half, axis=1) > 0).mean() < 0.55
+    # the observation is about p* at the state's time; standing on p*(t + dt) is "reached"
+    one = jax.tree_util.tree_map(lambda x: x[0], states)
+    one = type(one)(position=one.position, heading=one.heading, step=jnp.int32(40), partners=one.partners,
+                    drift=jnp.array([0.5, 0.0]))
+    here = setpoint_at(task.params.setpoint, one.drift, one.step, PAPER.dt)
+    np.testing.assert_allclose(np.asarray(task.vectors(one)), np.asarray(E.error_vector(here, one.position,
+                                                                                            one.heading)))
+    on_next = type(one)(position=setpoint_at(task.params.setpoint, one.drift, one.step + 1, PAPER.dt),
+                        heading=one.heading, step=one.step, partners=one.partners, drift=one.drift)
+    _, _, terminated, _, info = task.transition(on_next, jnp.zeros(2))
+    assert bool(terminated) and bool(info["reached"])
+    with pytest.raises(ValueError):
+        Pursuit(fraction=1.5)
+    with pytest.raises(ValueError):
+        set_task(sets, 0, set_barrier="outside", pursuit=Pursuit(fraction=0.5))
+
+
+def test_moving_set_clearance_is_the_set_about_the_current_setpoint(sets):
+    """At the canonical p* it is `set_clearance`; with p* moved, it is the canonical clearance of the
+    h^trans image, scaled back to the world (eqs. 27-30)."""
+    layout = layouts.load("canonical")
+    obstacle = jnp.array([-2.0, 0.0])
+    points = jax.random.uniform(jax.random.PRNGKey(0), (300, 2), minval=-5.0, maxval=5.0)
+    fixed = jax.vmap(lambda p: set_clearance(sets, 0, p, layout))(points)
+    same = jax.vmap(lambda p: moving_set_clearance(sets, 0, p, layout, obstacle, jnp.zeros(2), 0.0))(points)
+    np.testing.assert_allclose(np.asarray(same), np.asarray(fixed), atol=1e-6)
+    # p* moved 2 m away along +x: the picture scales by 2 about p* (obstacle 4 m from p*), so a point
+    # twice as far from p* as a canonical one, on the same ray, has twice its set distance
+    moved = jnp.array([2.0, 0.0])
+    canonical_point = jnp.array([-2.0, 1.5])  # inside M^ext_0, above the obstacle
+    world_point = moved + 2.0 * canonical_point
+    far_obstacle = layouts.Layout(centres=[[-2.0, 0.0]], radii=0.5, setpoint=(2.0, 0.0))
+    to_set = float(sets.distance_to_boundary(0, canonical_point))
+    got = float(moving_set_clearance(sets, 0, world_point, far_obstacle, obstacle, moved, 0.0))
+    obstacle_gap = float(np.linalg.norm(world_point - obstacle) - 0.5)
+    assert got == pytest.approx(min(2.0 * to_set, obstacle_gap), rel=1e-5)
+
+
 def test_clearance_is_zero_outside_the_set(sets):
     layout = layouts.load("canonical")
     inside_0, outside_0 = jnp.array([[-2.0, 2.0]]), jnp.array([[-2.0, -2.0]])
@@ -114,7 +173,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     out = tmp_path / "pi1"
     args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
             "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
-            "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25"]
+            "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25", "--pursuit-fraction", "0.5"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
     # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
@@ -128,6 +187,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
     assert info["init_from"] == "normal" and info["steps"] == 512 and info["far_start_fraction"] == 0.25
+    assert info["pursuit"] == {"fraction": 0.5, "max_speed": 0.8, "world_margin": 1.0, "path_checks": 11}
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args[:-1] + ["1.5"])
     assert exc.value.code == 2

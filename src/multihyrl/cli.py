@@ -198,7 +198,7 @@ def cmd_train_normal(args) -> None:
 
 def cmd_train_hybrid(args) -> None:
     from .artifacts import agent_path
-    from .hybrid.policies import Clutter, set_task
+    from .hybrid.policies import Clutter, Pursuit, set_task
     from .hybrid.sets import load, read_sets_sidecar
     from .learning.checkpoint import load_agent
 
@@ -210,14 +210,21 @@ def cmd_train_hybrid(args) -> None:
                              f"'{cfg.layout}'; use --clutter for extra obstacles (docs/METHOD.md §12.3)")
     init_params, init_info = (None, {}) if args.init == "none" else load_agent(agent_path(args.init))
     clutter = Clutter(max_partners=args.clutter)
+    try:
+        pursuit = Pursuit(fraction=args.pursuit_fraction, max_speed=args.pursuit_speed)
+    except ValueError as err:
+        raise MultiHyRLError(f"train hybrid: {err}") from None
+    if pursuit.fraction > 0 and args.set_barrier != "inside":
+        raise MultiHyRLError("train hybrid: --pursuit-fraction needs --set-barrier inside (docs/METHOD.md §12.5)")
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
-                    set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction)
+                    set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction,
+                    pursuit=pursuit)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
                        "set_barrier": args.set_barrier, "clutter": clutter.to_dict(),
-                       "far_start_fraction": args.far_start_fraction})
+                       "far_start_fraction": args.far_start_fraction, "pursuit": pursuit.to_dict()})
 
 
 def cmd_train_adversary(args) -> None:
@@ -626,6 +633,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--far-start-fraction", type=FRACTION, default=0.0, metavar="G",
                    help="fraction of starts drawn on M^ext_q farther from p* than the paper's 6 m, up to the "
                         "start box's corners (default 0: the paper's starts; docs/METHOD.md §12.4)")
+    p.add_argument("--pursuit-fraction", type=FRACTION, default=0.0, metavar="F",
+                   help="fraction of episodes whose p* moves at a constant velocity away from the obstacle, as a "
+                        "flag carrier a chaser follows (default 0: the paper's fixed p*; docs/METHOD.md §12.5)")
+    p.add_argument("--pursuit-speed", type=float, default=0.8, metavar="V",
+                   help="largest speed of a moving p*, m/s (uniform in [0, V]; default 0.8)")
     p.add_argument("--set-barrier", choices=["inside", "outside"], default="inside",
                    help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
                         "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "

@@ -18,6 +18,11 @@ The focus, the sets and p* stay the canonical ones; the partners only add images
 and barrier terms. Each episode's partners ride in its state (`ClutteredState`), so PPO's
 update re-renders the same images it acted on.
 
+`pursuit` (beyond the paper, docs/METHOD.md §12.5) moves p* in a fraction of the episodes at a
+constant velocity away from the focused obstacle, as the carrier moves that a chaser follows in
+capture the flag; the sets' clearance is then taken about the current p*, through h^trans as the
+supervisor does in evaluation.
+
 The set's distance grid is baked into the compiled step as a constant (one 1201 x 1201
 float32 array, 5.8 MB).
 """
@@ -38,7 +43,7 @@ from .. import layouts
 from ..config import PAPER, EnvConfig
 from ..layouts import Layout
 from ..learning.ppo import Task
-from .sets import Sets
+from .sets import Sets, transform
 
 
 def set_clearance(sets: Sets, q: int, position, layout, t=0.0):
@@ -147,6 +152,90 @@ class ClutteredTask(Task):
         return jnp.moveaxis(row_room, 0, 1), jnp.moveaxis(col_sq, 0, 1)  # (k, B, n_res)
 
 
+@dataclass(frozen=True)
+class Pursuit:
+    """A moving set point in pi_q's training (docs/METHOD.md §12.5).
+
+    With probability `fraction` an episode's p* moves at a constant velocity: speed uniform in
+    [0, max_speed], direction uniform within pi/2 of the direction from the focused obstacle to
+    p* (so p* never comes nearer the focused obstacle and h^trans stays defined). If the path
+    over the horizon would bring p* within the (O3) distance of a partner obstacle, or within
+    `world_margin` of the world's edge, that episode's p* stays put. fraction = 0 is the paper's
+    fixed set point.
+    """
+
+    fraction: float = 0.0
+    max_speed: float = 0.8
+    world_margin: float = 1.0
+    path_checks: int = 11  # points of the path tested against the partners and the world
+
+    def __post_init__(self):
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"pursuit fraction must be in [0, 1], got {self.fraction}")
+        if self.max_speed < 0:
+            raise ValueError(f"pursuit max_speed must be >= 0, got {self.max_speed}")
+        if self.path_checks < 2:
+            raise ValueError(f"pursuit path_checks must be >= 2, got {self.path_checks}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def sample_drift(key, pursuit: Pursuit, obstacle, setpoint, partners, radius: float, env: EnvConfig = PAPER):
+    """One episode's p* velocity (2,) (`Pursuit`): zero unless the episode moves and its path
+    stays clear of the partners (O3) and of the world's edge."""
+    k_on, k_speed, k_dir = jax.random.split(key, 3)
+    away = jnp.arctan2(setpoint[1] - obstacle[1], setpoint[0] - obstacle[0])
+    angle = away + jax.random.uniform(k_dir, minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    speed = jax.random.uniform(k_speed, maxval=pursuit.max_speed)
+    drift = speed * jnp.stack([jnp.cos(angle), jnp.sin(angle)])
+    times = jnp.linspace(0.0, env.horizon * env.dt, pursuit.path_checks)
+    path = setpoint + times[:, None] * drift  # (K, 2)
+    o3 = math.sqrt(2) * env.w_bev / 2 + radius
+    clear = jnp.all(jnp.linalg.norm(path[:, None] - partners[None], axis=-1) > o3)
+    clear &= jnp.all(jnp.abs(path) < env.world_bound - pursuit.world_margin)
+    moving = (jax.random.uniform(k_on) < pursuit.fraction) & clear
+    return jnp.where(moving, drift, 0.0).astype(jnp.float32)
+
+
+def setpoint_at(setpoint, drift, step, dt: float):
+    """p* at a step of a pursuit episode: p*_0 + drift t."""
+    return setpoint + drift * (step * dt)[..., None]
+
+
+def moving_set_clearance(sets: Sets, q: int, position, layout, obstacle, setpoint, t):
+    """`set_clearance` about a moving p*: the distance to the boundary of M^ext_q is read in the
+    canonical frame of (obstacle, p*) through h^trans (eqs. 27-30) and scaled back to the world
+    (h^trans scales radii about p* by |p_ob,can - p*_can| / |p_ob - p*|)."""
+    canonical = transform(obstacle, setpoint, position, sets.partition.obstacle, sets.partition.setpoint)
+    scale = (jnp.linalg.norm(jnp.asarray(sets.partition.obstacle, jnp.float32)
+                             - jnp.asarray(sets.partition.setpoint, jnp.float32))
+             / jnp.linalg.norm(obstacle - setpoint))
+    to_set = sets.distance_to_boundary(q, canonical) / scale
+    return jnp.where(to_set > 0, jnp.minimum(E.boundary_distance(layout, position, t), to_set), 0.0)
+
+
+@dataclass(frozen=True)
+class PursuitState(ClutteredState):
+    """A `ClutteredState` plus the episode's p* velocity (`Pursuit`)."""
+
+    drift: Any = None  # (..., 2) float32
+
+
+jax.tree_util.register_dataclass(PursuitState, data_fields=["position", "heading", "step", "partners", "drift"],
+                                 meta_fields=[])
+
+
+@dataclass(frozen=True)
+class PursuitTask(ClutteredTask):
+    """A `ClutteredTask` whose p* moves (`PursuitState.drift`): the observation's [e_p, e_theta]
+    are about the current p*."""
+
+    def vectors(self, state: PursuitState):
+        here = setpoint_at(self.params.setpoint, state.drift, state.step, self.env.dt)
+        return E.error_vector(here, state.position, state.heading)
+
+
 def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER):
     """A start uniform on the far region (docs/METHOD.md §12.4): the points of the start box
     [-start_box, start_box]^2 farther from p* than `start_setpoint_max` (up to the box's corners)
@@ -163,7 +252,8 @@ def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER
 
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
              critical_start_fraction: float = 0.0, set_barrier: str = "inside",
-             clutter: Clutter = Clutter(), far_start_fraction: float = 0.0) -> Task:
+             clutter: Clutter = Clutter(), far_start_fraction: float = 0.0,
+             pursuit: Pursuit = Pursuit()) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
     Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
@@ -177,6 +267,9 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     capture the flag; docs/METHOD.md §12.4).
     With `clutter.max_partners` > 0 the episodes also hold partner obstacles (`Clutter`), drawn
     before the start, which must then be valid in the cluttered layout.
+    With `pursuit.fraction` > 0, p* moves in that fraction of the episodes (`Pursuit`); the
+    starts are drawn about p* at t = 0, the reward, the observation and "reached" follow the
+    current p*, and the set's clearance is taken about it (`moving_set_clearance`).
     """
     for name, fraction in (("critical_start_fraction", critical_start_fraction),
                            ("far_start_fraction", far_start_fraction)):
@@ -197,7 +290,10 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     critical = jnp.asarray(sets.critical_points, jnp.float32)
     obstacle = params.layout.centres_at(0.0)[0]
 
-    cluttered = clutter.max_partners > 0
+    moving = pursuit.fraction > 0
+    if moving and set_barrier != "inside":
+        raise ValueError("a moving set point (pursuit) supports set_barrier='inside' only")
+    cluttered = clutter.max_partners > 0 or moving  # a pursuit state carries its (maybe no) partners
     radius = float(params.layout.radii[0])
 
     def episode_params(partners) -> E.EnvParams:
@@ -225,24 +321,35 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
             far = far_start(k_far, here, lambda cand: sets.distance_to_boundary(q, cand) > 0, env)
             position = jnp.where(jax.random.uniform(k_mix) < far_start_fraction, far, position)
         heading = E.wrap_angle(E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread))
+        if moving:
+            drift = sample_drift(jax.random.fold_in(key, 4), pursuit, obstacle, params.setpoint, partners, radius, env)
+            return PursuitState(position=position, heading=heading, step=jnp.int32(0), partners=partners, drift=drift)
         if cluttered:
             return ClutteredState(position=position, heading=heading, step=jnp.int32(0), partners=partners)
         return E.EnvState(position=position, heading=heading, step=jnp.int32(0))
 
     def transition(state, action):
         here = episode_params(state.partners if cluttered else None)
+        if moving:  # p* after the hold: the terms of E.transition (errors, reached) follow it
+            here = dataclasses.replace(here, setpoint=setpoint_at(params.setpoint, state.drift, state.step + 1, env.dt))
         nxt, _, terminated, truncated, info = E.transition(state, action, here, env)
-        errors = E.error_vector(params.setpoint, nxt.position, nxt.heading)
+        errors = E.error_vector(here.setpoint, nxt.position, nxt.heading)
         t = nxt.step * env.dt
-        if set_barrier == "inside":
+        if moving:
+            clearance = moving_set_clearance(sets, q, nxt.position, here.layout, obstacle, here.setpoint, t)
+            reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
+        elif set_barrier == "inside":
             clearance = set_clearance(sets, q, nxt.position, here.layout, t)
             reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
         else:
             clearance, inside = outside_clearance(sets, q, nxt.position, here.layout, outside_grid, t)
             reward, left = E.reward_terms(errors, clearance, env) - env.dt * (~inside), ~inside
-        if cluttered:
+        if moving:
+            nxt = PursuitState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners,
+                               drift=state.drift)
+        elif cluttered:
             nxt = ClutteredState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners)
         return nxt, reward, terminated, truncated, {**info, "collision": info["collision"] | left}
 
-    kind = ClutteredTask if cluttered else Task
+    kind = PursuitTask if moving else ClutteredTask if cluttered else Task
     return kind(params=params, env=env, initial_state=initial_state, transition=transition)
