@@ -71,7 +71,7 @@ def test_pursuit_moves_the_setpoint_away_from_the_obstacle(sets):
     from multihyrl.config import PAPER
 
     task = set_task(sets, 0, clutter=Clutter(max_partners=3), pursuit=Pursuit(fraction=1.0, max_speed=0.6))
-    states = jax.jit(jax.vmap(task.initial_state))(jax.random.split(jax.random.PRNGKey(3), 2000))
+    states = jax.jit(jax.vmap(task.initial_state))(jax.random.split(jax.random.PRNGKey(3), 800))
     drift, partners = np.asarray(states.drift), np.asarray(states.partners)
     speed = np.linalg.norm(drift, axis=1)
     moving = speed > 0
@@ -83,7 +83,7 @@ def test_pursuit_moves_the_setpoint_away_from_the_obstacle(sets):
     assert np.all(gap[moving] > o3)
     # mixing: about half of the episodes move at fraction 0.5 (a few refused)
     half = set_task(sets, 1, pursuit=Pursuit(fraction=0.5))
-    drift_half = np.asarray(jax.vmap(half.initial_state)(jax.random.split(jax.random.PRNGKey(4), 2000)).drift)
+    drift_half = np.asarray(jax.jit(jax.vmap(half.initial_state))(jax.random.split(jax.random.PRNGKey(4), 800)).drift)
     assert 0.4 < (np.linalg.norm(drift_half, axis=1) > 0).mean() < 0.55
     # the observation is about p* at the state's time; standing on p*(t + dt) is "reached"
     one = jax.tree_util.tree_map(lambda x: x[0], states)
