@@ -240,3 +240,23 @@ def test_summary_of_a_tournament():
     assert row["red_grabs"] == pytest.approx(1.75)
     m, lo, hi = ctf.mean_interval([1.0])
     assert m == 1.0 and lo is None and hi is None
+
+
+def test_frame_titles_name_a_long_agent_spec_by_its_colour():
+    """A frame's title holds the score between the players' names; an agent spec too long for a
+    frame (`hybrid:pi0=...`) is shown as its colour, the figure's title keeping the spec."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = 2
+    trace = ctf.Trace(position=np.tile(np.array([[[-5.0, 0.0], [5.0, 0.0]]]), (k, 1, 1)),
+                      heading=np.zeros((k, 2)), setpoint=np.zeros((k, 2, 2)), flag=np.zeros((k, 2), bool),
+                      score=np.array([[0, 0], [1, 3]]))
+    fig, ax = plt.subplots()
+    long_spec = "hybrid:pi0=runs/pursuit/pi0/agent.npz,pi1=runs/pursuit/pi1/agent.npz"
+    view = ctf.FieldView(ax, trace, CFG, names=("normal", long_spec))
+    view.show(1)
+    assert view.title.get_text().endswith("normal 1 : 3 blue")
+    plt.close(fig)

@@ -578,6 +578,8 @@ def json_config(cfg: CTFConfig) -> dict:
 
 # ----------------------------------------------------------------------------- figures
 COLOURS = ("tab:red", "tab:blue")
+MAX_FRAME_NAME = 14
+"""Characters of a player's name in a frame's title; a longer one is shown as its colour (the figure's title has it)."""
 
 
 class FieldView:
@@ -590,7 +592,9 @@ class FieldView:
                  trail_s: float = 5.0, fontsize: float = 8):
         from matplotlib.patches import Circle, Polygon
 
-        self.ax, self.trace, self.cfg, self.names, self.fontsize = ax, trace, cfg, names, fontsize
+        self.ax, self.trace, self.cfg, self.fontsize = ax, trace, cfg, fontsize
+        # a long agent spec (`hybrid:pi0=...`) would run over the neighbouring frames: its colour instead
+        self.names = tuple(n if len(n) <= MAX_FRAME_NAME else colour for n, colour in zip(names, PLAYERS))
         self.trail = int(round(trail_s / cfg.dt))
         self.bases = np.asarray(trace.position[0])  # the players start at their bases
         ax.set_xlim(-extent, extent)
