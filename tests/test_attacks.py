@@ -188,3 +188,25 @@ def test_a_small_robustness_grid_end_to_end(tmp_path):
             assert rows["worst"]["success"] <= min(r["success"] for k, r in rows.items() if k != "worst")
     assert doc["certified"]["paper-4"]["eps_star_lambda_band_0.85"] >= 0.29
     assert_figure(result["figure"])
+
+
+def test_shared_simulations_give_each_attack_its_own_outcomes():
+    """`experiment robustness` shares simulations (`run_every_attack`): the zero budget once for all
+    kinds, the three fixed signals in one batch. Each kind's outcomes and switch counts equal those
+    of its own run (`run_attack`) here, the clearances to float rounding (a different batch shape
+    rounds differently, which a closed loop can amplify elsewhere)."""
+    from multihyrl import robustness as R
+    from multihyrl.sim.ics import for_layout
+
+    layout = layouts.load("paper-4")
+    starts, controller, sim = for_layout("circle:7:2", layout), make_controller("normal"), SimConfig()
+    budgets, kinds = [(0.0, 0.0), (0.2, 0.0)], ("square", "uniform", "bias", "lookahead")
+    shared = R.run_every_attack(controller, "normal", layout, kinds, budgets, starts, 0, sim)
+    assert sorted(shared) == sorted(kinds)
+    for kind in kinds:
+        own = R.run_attack(controller, "normal", layout, kind, budgets, starts, 0, sim)
+        assert sorted(shared[kind]) == sorted(own)
+        np.testing.assert_array_equal(shared[kind]["outcome"], own["outcome"])
+        np.testing.assert_allclose(shared[kind]["min_clearance"], own["min_clearance"], atol=1e-6)
+    assert not np.array_equal(shared["square"]["outcome"][1], shared["square"]["outcome"][0]) or \
+        not np.array_equal(shared["square"]["min_clearance"][1], shared["square"]["min_clearance"][0])

@@ -76,6 +76,22 @@ def test_square_wave_sequence_and_perturbation():
     np.testing.assert_allclose(float(dth), 0.05)
 
 
+def test_a_fixed_signal_perturbs_exactly_as_the_attack_it_stands_for():
+    """`as_signal` (one type for the square wave, uniform noise and a constant bias, batched together
+    by `experiment robustness`): the same perturbation, bit for bit, at every sample and key."""
+    from multihyrl.sim import as_signal
+
+    for attack in (SquareWave(0.2, 0.3), UniformNoise(0.1, 0.2), ConstantBias(0.1, -0.1, 0.05), SquareWave(0.0, 0.0)):
+        signal = as_signal(attack)
+        for k in range(4):
+            key = jax.random.fold_in(jax.random.PRNGKey(7), k)
+            (dp, dth), (sp, sth) = (a.perturbation(k, key, None, None, None, None) for a in (attack, signal))
+            np.testing.assert_array_equal(np.asarray(sp), np.asarray(dp))
+            assert float(sth) == float(dth)
+    with pytest.raises(TypeError):
+        as_signal(object())
+
+
 def test_controller_sees_the_perturbed_position():
     cfg = SimConfig(horizon=3, record_trajectory=True)
     out = run(Scripted(base=(0.0, 0.0)), EMPTY, [[3.0, 3.0, 0.0]], SquareWave(0.2, 0.0), cfg)

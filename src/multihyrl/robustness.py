@@ -5,7 +5,9 @@ Attacks (`sim.noise`, `sim.attacks`): `square` (eq. 15), `uniform` (i.i.d. in th
 attacks, white box), `learned:NAME` (a trained adversary, `multihyrl.adversary`, run at its own
 budget only), and `worst`: per start, a success only if it succeeds under every attack run.
 Budgets sweep eps_p at eps_xi = 0 and eps_xi at eps_p = 0. Each (agent, layout, attack) is one
-batched simulation over all budgets (and for `bias`, all offsets).
+batched simulation over all budgets (and for `bias`, all offsets), the three fixed signals (`square`,
+`uniform`, `bias`) share one, and the zero budget, where no attack perturbs anything, is simulated
+once per (agent, layout) for every attack (`run_every_attack`).
 
 Agents by default: the normal agent, the noise-trained PPO baseline, MultiHyRL under the paper's
 focus rule and under the band rule (`hybrid:band=0.85`, eps*_lambda = 0.30, docs/METHOD.md §8.1),
@@ -22,7 +24,7 @@ import numpy as np
 
 from . import layouts, report
 from .config import EVAL, EnvConfig
-from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate
+from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, as_signal, evaluate
 from .sim.attacks import box_offsets, search_attack
 from .sim.ics import for_layout
 from .types import EpisodeOutcome
@@ -73,14 +75,24 @@ def worst_outcome(outcomes: np.ndarray, axis: int) -> np.ndarray:
     return np.take_along_axis(outcomes, np.expand_dims(best, axis), axis).squeeze(axis)
 
 
-def _per_budget(ev, n_budgets: int, per_budget: int) -> dict[str, np.ndarray]:
-    """Outcomes and statistics reshaped (budgets, per_budget settings, starts)."""
-    shape = (n_budgets, per_budget, ev.n_starts)
+def _per_setting(ev) -> dict[str, np.ndarray]:
+    """Outcomes and statistics of an evaluation as (settings, starts) arrays."""
+    shape = (len(ev.attacks), ev.n_starts)
     out = {"outcome": ev.raw.outcome.reshape(shape), "min_clearance": ev.raw.min_clearance.reshape(shape)}
     for k in ("q_switches", "lambda_switches"):
         if k in ev.raw.stats:
             out[k] = ev.raw.stats[k].reshape(shape)
     return out
+
+
+def _worst_per_budget(arrays: dict[str, np.ndarray], n_budgets: int, width: int) -> dict[str, np.ndarray]:
+    """(budgets x width settings, starts) arrays to (budgets, starts): per start the worst of the
+    budget's `width` settings (the most severe outcome, the smallest clearance, the most switches)."""
+    block = {k: v.reshape(n_budgets, width, -1) for k, v in arrays.items()}
+    if width == 1:
+        return {k: v[:, 0] for k, v in block.items()}
+    return {k: worst_outcome(v, axis=1) if k == "outcome" else v.min(axis=1) if k == "min_clearance" else v.max(axis=1)
+            for k, v in block.items()}
 
 
 def check_attack(kind: str) -> None:
@@ -102,6 +114,39 @@ def learned_budget(kind: str) -> tuple[float, float]:
     return float(cfg.eps_p), float(cfg.eps_xi)
 
 
+SIGNALS = ("square", "uniform", "bias")
+"""The attack kinds that are fixed signals (no victim in the loop): `run_signals` runs them in one simulation."""
+
+NOISELESS = (0.0, 0.0)
+
+
+def signal_settings(kind: str, budgets: list) -> tuple[list, int]:
+    """The settings of a fixed-signal kind at every budget, and how many per budget: one, or for
+    `bias` the box's offsets (`box_offsets`, padded by repeats to the widest budget's count)."""
+    if kind == "bias":
+        offsets = [box_offsets(ep, exi) or [(0.0, 0.0, 0.0)] for ep, exi in budgets]
+        width = max(len(o) for o in offsets)
+        return [ConstantBias(*o[i % len(o)]) for o in offsets for i in range(width)], width
+    return [(SquareWave if kind == "square" else UniformNoise)(ep, exi) for ep, exi in budgets], 1
+
+
+def run_signals(controller, agent: str, layout, requests: dict[str, tuple[str, list]], starts, seed: int,
+                sim: SimConfig = SimConfig()) -> dict[str, dict[str, np.ndarray]]:
+    """Fixed-signal kinds in one batched simulation: `requests` maps a name to (kind, budgets); per
+    name, arrays (budgets, starts). `sim.noise.as_signal` makes every setting one type, each
+    perturbing exactly as its own kind, and the episode keys depend on the start only, so sharing
+    the batch changes no draw."""
+    plans = {name: (kind_budgets[1], *signal_settings(*kind_budgets)) for name, kind_budgets in requests.items()}
+    settings = [as_signal(a) for _, kind_settings, _ in plans.values() for a in kind_settings]
+    flat = _per_setting(evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=sim))
+    out, first = {}, 0
+    for name, (budgets, kind_settings, width) in plans.items():
+        rows = slice(first, first + len(kind_settings))
+        out[name] = _worst_per_budget({k: v[rows] for k, v in flat.items()}, len(budgets), width)
+        first += len(kind_settings)
+    return out
+
+
 def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed: int,
                sim: SimConfig = SimConfig()) -> dict[str, np.ndarray]:
     """One batched simulation of an agent under one attack kind at every budget: arrays (budgets, starts).
@@ -113,31 +158,54 @@ def run_attack(controller, agent: str, layout, kind: str, budgets, starts, seed:
 
         attack = learned_attack(kind.partition(":")[2], layout, schedule)
         ev = evaluate(controller, layout, [attack], starts, seed=seed, agent=agent, cfg=sim)
-        one = {k: v[0, 0] for k, v in _per_budget(ev, 1, 1).items()}
+        one = {k: v[0] for k, v in _per_setting(ev).items()}
         own = [j for j, b in enumerate(budgets) if b == (float(attack.eps_p), float(attack.eps_xi))]
         out = {k: np.stack([v if j in own else np.full_like(v, EpisodeOutcome.REACHED if k == "outcome" else
                                                              (np.inf if k == "min_clearance" else 0))
                             for j in range(len(budgets))]) for k, v in one.items()}
         out["run"] = np.array([j in own for j in range(len(budgets))])
         return out
-    if kind == "bias":
-        offsets = [box_offsets(ep, exi) or [(0.0, 0.0, 0.0)] for ep, exi in budgets]
-        width = max(len(o) for o in offsets)
-        settings = [ConstantBias(*o[i % len(o)]) for o in offsets for i in range(width)]  # padded by repeats
-        ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=sim)
-        arrays = _per_budget(ev, len(budgets), width)
-        worst = worst_outcome(arrays["outcome"], axis=1)
-        picked = {"outcome": worst}
-        for k, v in arrays.items():
-            if k != "outcome":
-                picked[k] = v.min(axis=1) if k == "min_clearance" else v.max(axis=1)
-        return picked
-    if kind in ("square", "uniform"):
-        settings = [(SquareWave if kind == "square" else UniformNoise)(ep, exi) for ep, exi in budgets]
+    if kind in SIGNALS:
+        settings, width = signal_settings(kind, budgets)
     else:
-        settings = [search_attack(kind, ep, exi, layout, schedule) for ep, exi in budgets]
+        settings, width = [search_attack(kind, ep, exi, layout, schedule) for ep, exi in budgets], 1
     ev = evaluate(controller, layout, settings, starts, seed=seed, agent=agent, cfg=sim)
-    return {k: v[:, 0] for k, v in _per_budget(ev, len(budgets), 1).items()}
+    return _worst_per_budget(_per_setting(ev), len(budgets), width)
+
+
+def with_noiseless(attacked: dict[str, np.ndarray], noiseless: dict[str, np.ndarray], budgets) -> dict[str, np.ndarray]:
+    """Arrays (budgets, starts) of one attack from its run at the nonzero budgets (`attacked`, in
+    `budgets`' order) and the unattacked run (`noiseless`, one row) for the zero budget: an attack
+    with a zero budget perturbs nothing, so its outcomes are the unattacked ones (`tests/test_attacks.py`)."""
+    row = {b: i for i, b in enumerate(b for b in budgets if b != NOISELESS)}
+    return {k: np.stack([v[0] if b == NOISELESS else attacked[k][row[b]] for b in budgets])
+            for k, v in noiseless.items() if not row or k in attacked}
+
+
+def run_every_attack(controller, agent: str, layout, kinds, budgets, starts, seed: int,
+                     sim: SimConfig = SimConfig()) -> dict[str, dict[str, np.ndarray]]:
+    """Per attack kind, arrays (budgets, starts), with every simulation shared that can be: the zero
+    budget once for all kinds (`with_noiseless`) and the fixed signals together (`run_signals`).
+    Each kind's perturbations are those of its own `run_attack`; the batch's shape changes XLA's
+    summation order, and the closed loop can amplify that rounding into a slightly different path
+    (in `--quick`: every outcome the same, one mean clearance 2e-4 apart)."""
+    attacked = [b for b in budgets if b != NOISELESS]
+    requests = {kind: (kind, attacked) for kind in kinds if kind in SIGNALS and attacked}
+    if len(attacked) < len(budgets):
+        requests["noiseless"] = ("square", [NOISELESS])
+    shared = run_signals(controller, agent, layout, requests, starts, seed, sim) if requests else {}
+    noiseless = shared.get("noiseless")
+    out = {}
+    for kind in kinds:
+        if kind.startswith("learned:"):  # its own budget only
+            out[kind] = run_attack(controller, agent, layout, kind, budgets, starts, seed, sim)
+            continue
+        if kind in SIGNALS:
+            part = shared.get(kind, {})
+        else:
+            part = run_attack(controller, agent, layout, kind, attacked, starts, seed, sim) if attacked else {}
+        out[kind] = part if noiseless is None else with_noiseless(part, noiseless, budgets)
+    return out
 
 
 def _row(agent, kind, budget, layout_name, arrays, j) -> dict:
@@ -175,18 +243,16 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     t0 = time.perf_counter()
     cases = [(a, n) for n in names for a in cfg.agents]  # layouts outer: agents of one layout share compiles
     n_obstacles = {n: layouts.load(n).n_obstacles for n in names}
-    bar = tqdm(total=len(cases) * len(cfg.attacks), desc="robustness", unit="sim", disable=not progress)
+    bar = tqdm(total=len(cases), desc="robustness", unit="agent x layout", disable=not progress)
     for i, (agent, name) in enumerate(cases):
         controller = make_controller(agent)
         layout = layouts.load(name)
         label = Path(name).stem if name.endswith(".json") else name
         starts = for_layout(cfg.ics, layout)
-        per_attack = {}
-        for kind in cfg.attacks:
-            bar.set_postfix_str(f"{agent} / {label} / {kind}")
-            per_attack[kind] = run_attack(controller, agent, layout, kind, budgets, starts, cfg.seed,
-                                          SimConfig(env=cfg.env))
-            bar.update()
+        bar.set_postfix_str(f"{agent} / {label}")
+        per_attack = run_every_attack(controller, agent, layout, cfg.attacks, budgets, starts, cfg.seed,
+                                      SimConfig(env=cfg.env))
+        bar.update()
         stacked = {"outcome": worst_outcome(np.stack([v["outcome"] for v in per_attack.values()]), axis=0),
                    "min_clearance": np.min([v["min_clearance"] for v in per_attack.values()], axis=0)}
         for kind, arrays in [*per_attack.items(), ("worst", stacked)]:

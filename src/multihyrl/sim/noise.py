@@ -10,9 +10,11 @@ settings in one batch.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..types import Attack
 
@@ -87,8 +89,45 @@ class ConstantBias(Attack):
         return f"bias({float(self.dx):g},{float(self.dy):g},{float(self.dtheta):g})"
 
 
+@dataclass(frozen=True)
+class FixedSignal(Attack):
+    """`SquareWave`, `UniformNoise` and `ConstantBias` as one type (`as_signal`), so that one batched
+    simulation runs all three: (dp, dtheta) = m(k) square + u(k) uniform + 1[k > 0] offset, with
+    m(k) eq. 15's sign and u(k) the uniform draw of `UniformNoise` (the same key). Each converted
+    attack has zeros in the other two terms, so its perturbation is the original's exactly."""
+
+    square: Any = (0.0, 0.0, 0.0)  # (eps_p, -eps_p, eps_xi) of a square wave
+    uniform: Any = (0.0, 0.0, 0.0)  # (eps_p, eps_p, eps_xi) of uniform noise
+    offset: Any = (0.0, 0.0, 0.0)  # (dx, dy, dtheta) of a constant bias
+
+    def perturbation(self, k, key, position, heading, controller, logic):
+        k = jnp.asarray(k)
+        m = square_wave_sign(k)
+        u = jax.random.uniform(key, (3,), minval=-1.0, maxval=1.0) * (k > 0)
+        on = (k > 0).astype(jnp.float32)
+        v = (m * jnp.asarray(self.square, jnp.float32) + u * jnp.asarray(self.uniform, jnp.float32)
+             + jnp.asarray(self.offset, jnp.float32) * on)
+        return v[:2].astype(jnp.float32), v[2].astype(jnp.float32)
+
+    @property
+    def label(self) -> str:
+        return "signal(" + ";".join(",".join(f"{float(x):g}" for x in np.asarray(t))
+                                    for t in (self.square, self.uniform, self.offset)) + ")"
+
+
+def as_signal(attack: Attack) -> FixedSignal:
+    """A `SquareWave`, `UniformNoise` or `ConstantBias` as a `FixedSignal` (the same perturbation)."""
+    if isinstance(attack, SquareWave):
+        return FixedSignal(square=(attack.eps_p, -attack.eps_p, attack.eps_xi))
+    if isinstance(attack, UniformNoise):
+        return FixedSignal(uniform=(attack.eps_p, attack.eps_p, attack.eps_xi))
+    if isinstance(attack, ConstantBias):
+        return FixedSignal(offset=(attack.dx, attack.dy, attack.dtheta))
+    raise TypeError(f"as_signal: {type(attack).__name__} is not a fixed signal (square, uniform, bias)")
+
+
 for _cls, _fields in ((SquareWave, ["eps_p", "eps_xi"]), (UniformNoise, ["eps_p", "eps_xi"]),
-                      (ConstantBias, ["dx", "dy", "dtheta"])):
+                      (ConstantBias, ["dx", "dy", "dtheta"]), (FixedSignal, ["square", "uniform", "offset"])):
     jax.tree_util.register_dataclass(_cls, data_fields=_fields, meta_fields=[])
 
 PAPER_NOISE = ((0.0, 0.0), (0.2, 0.0), (0.0, 0.3), (0.05, 0.1))
