@@ -300,7 +300,11 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
     def gap(a: np.ndarray, b: np.ndarray) -> float:
         if not a.any() or not b.any():
             return float("inf")
-        return float(np.min(distance_transform_edt(~a)[b]) * res)
+        # every point of a and b lies in their bounding box, so the distance transform of that crop
+        # is the whole raster's there (exact, and a fraction of the cost for sets far from the edges)
+        rows, cols = np.nonzero(np.any(a | b, axis=1))[0], np.nonzero(np.any(a | b, axis=0))[0]
+        crop = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        return float(np.min(distance_transform_edt(~a[crop])[b[crop]]) * res)
 
     q_gaps = [gap(members[..., 0, l] & ~members[..., 1, l], members[..., 1, l] & ~members[..., 0, l]) for l in range(n)]
     focus = members[..., 0, :] | members[..., 1, :]
