@@ -58,10 +58,16 @@ def test_far_start_fraction(sets):
     assert np.all(np.asarray(sets.in_canonical(0, jnp.asarray(far_only))))
     off = np.angle(np.exp(1j * (heading - np.arctan2(-far_only[:, 1], -far_only[:, 0]))))
     assert np.all(np.abs(off) <= np.pi / 2 + 1e-5)
-    mixed, _ = _starts(set_task(sets, 1, far_start_fraction=0.25))
-    assert 0.18 < (np.linalg.norm(mixed, axis=1) > 6.0).mean() < 0.32
+    mixed, mixed_heading = _starts(set_task(sets, 1, far_start_fraction=0.25, far_start_heading="away"))
+    far = np.linalg.norm(mixed, axis=1) > 6.0
+    assert 0.18 < far.mean() < 0.32
+    # "away": p* lies behind the far starts; the near ones keep the heading towards p*
+    off = np.abs(np.angle(np.exp(1j * (mixed_heading - np.arctan2(-mixed[:, 1], -mixed[:, 0])))))
+    assert np.all(off[far] >= np.pi / 2 - 1e-5) and np.all(off[~far] <= np.pi / 2 + 1e-5)
     with pytest.raises(ValueError):
         set_task(sets, 0, far_start_fraction=-0.1)
+    with pytest.raises(ValueError):
+        set_task(sets, 0, far_start_fraction=0.5, far_start_heading="sideways")
 
 
 def test_pursuit_moves_the_setpoint_away_from_the_obstacle(sets):
@@ -173,7 +179,8 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     out = tmp_path / "pi1"
     args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
             "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
-            "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25", "--pursuit-fraction", "0.5"]
+            "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25", "--far-start-heading", "away",
+            "--pursuit-fraction", "0.5"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
     # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
@@ -187,6 +194,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
     assert info["init_from"] == "normal" and info["steps"] == 512 and info["far_start_fraction"] == 0.25
+    assert info["far_start_heading"] == "away"
     assert info["pursuit"] == {"fraction": 0.5, "max_speed": 0.8, "world_margin": 1.0, "path_checks": 11}
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args[:-1] + ["1.5"])

@@ -218,13 +218,14 @@ def cmd_train_hybrid(args) -> None:
         raise MultiHyRLError("train hybrid: --pursuit-fraction needs --set-barrier inside (docs/METHOD.md §12.5)")
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
                     set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction,
-                    pursuit=pursuit)
+                    far_start_heading=args.far_start_heading, pursuit=pursuit)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
                        "set_barrier": args.set_barrier, "clutter": clutter.to_dict(),
-                       "far_start_fraction": args.far_start_fraction, "pursuit": pursuit.to_dict()})
+                       "far_start_fraction": args.far_start_fraction, "far_start_heading": args.far_start_heading,
+                       "pursuit": pursuit.to_dict()})
 
 
 def cmd_train_adversary(args) -> None:
@@ -633,6 +634,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--far-start-fraction", type=FRACTION, default=0.0, metavar="G",
                    help="fraction of starts drawn on M^ext_q farther from p* than the paper's 6 m, up to the "
                         "start box's corners (default 0: the paper's starts; docs/METHOD.md §12.4)")
+    p.add_argument("--far-start-heading", choices=["towards", "away"], default="towards",
+                   help="headings of the far starts: towards p* plus U(-pi/2, pi/2) (default), or turned by pi so "
+                        "that p* lies behind (docs/METHOD.md §12.4)")
     p.add_argument("--pursuit-fraction", type=FRACTION, default=0.0, metavar="F",
                    help="fraction of episodes whose p* moves at a constant velocity away from the obstacle, as a "
                         "flag carrier a chaser follows (default 0: the paper's fixed p*; docs/METHOD.md §12.5)")

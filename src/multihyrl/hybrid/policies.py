@@ -236,6 +236,10 @@ class PursuitTask(ClutteredTask):
         return E.error_vector(here, state.position, state.heading)
 
 
+FAR_START_HEADINGS = ("towards", "away")
+"""Headings of the far starts: §4.2's (towards p* plus U(-pi/2, pi/2)), or those turned by pi (p* behind)."""
+
+
 def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER):
     """A start uniform on the far region (docs/METHOD.md §12.4): the points of the start box
     [-start_box, start_box]^2 farther from p* than `start_setpoint_max` (up to the box's corners)
@@ -252,7 +256,7 @@ def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER
 
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
              critical_start_fraction: float = 0.0, set_barrier: str = "inside",
-             clutter: Clutter = Clutter(), far_start_fraction: float = 0.0,
+             clutter: Clutter = Clutter(), far_start_fraction: float = 0.0, far_start_heading: str = "towards",
              pursuit: Pursuit = Pursuit()) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
@@ -264,7 +268,8 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     With `far_start_fraction` g > 0, a fraction g of the starts is drawn instead from the far
     region: uniform on M^ext_q within the start box, farther from p* than
     `EnvConfig.start_setpoint_max` (the set points farther than the paper's training starts, as in
-    capture the flag; docs/METHOD.md §12.4).
+    capture the flag; docs/METHOD.md §12.4). `far_start_heading="away"` turns those starts' headings
+    by pi, so that p* lies behind them (the headings of a chase's start, or of C.1's switch).
     With `clutter.max_partners` > 0 the episodes also hold partner obstacles (`Clutter`), drawn
     before the start, which must then be valid in the cluttered layout.
     With `pursuit.fraction` > 0, p* moves in that fraction of the episodes (`Pursuit`); the
@@ -275,6 +280,8 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
                            ("far_start_fraction", far_start_fraction)):
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"{name} must be in [0, 1], got {fraction}")
+    if far_start_heading not in FAR_START_HEADINGS:
+        raise ValueError(f"far_start_heading must be one of {FAR_START_HEADINGS}, got {far_start_heading!r}")
     if set_barrier not in SET_BARRIERS:
         raise ValueError(f"set_barrier must be one of {SET_BARRIERS}, got {set_barrier!r}")
     outside_grid = None
@@ -316,11 +323,15 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
             centre = critical[jax.random.randint(k_pick, (), 0, critical.shape[0])]
             near_critical = E.sample_annulus(k_crit, centre, 0.0, sets.partition.rho, accept, 4 * env.start_candidates)
             position = jnp.where(jax.random.uniform(k_mix) < critical_start_fraction, near_critical, position)
+        turn = 0.0
         if far_start_fraction > 0:
             k_mix, k_far = jax.random.split(jax.random.fold_in(key, 3))
             far = far_start(k_far, here, lambda cand: sets.distance_to_boundary(q, cand) > 0, env)
-            position = jnp.where(jax.random.uniform(k_mix) < far_start_fraction, far, position)
-        heading = E.wrap_angle(E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread))
+            use_far = jax.random.uniform(k_mix) < far_start_fraction
+            position = jnp.where(use_far, far, position)
+            if far_start_heading == "away":
+                turn = jnp.where(use_far, jnp.pi, 0.0)
+        heading = E.wrap_angle(E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread) + turn)
         if moving:
             drift = sample_drift(jax.random.fold_in(key, 4), pursuit, obstacle, params.setpoint, partners, radius, env)
             return PursuitState(position=position, heading=heading, step=jnp.int32(0), partners=partners, drift=drift)
