@@ -157,12 +157,15 @@ def test_band_rule_stops_lambda_chatter_under_the_switch_attack():
         logic = controller.init(jnp.zeros((1, 2), jnp.uint32), p[None], jnp.zeros(1), layout, jnp.zeros(2))
         from multihyrl.sim.simulate import perceive
 
-        for k in range(1, 41):
+        def sample(logic, k, controller=controller, attack=attack):
+            """One sample with the true position held at p: the attack, the perception, the supervisor."""
             one = jax.tree_util.tree_map(lambda x: x[0], logic)
             dp, dth = attack.perturbation(k, jax.random.PRNGKey(k), p, jnp.float32(0.0), controller, one)
             seen = (p + dp)[None]
             obs = perceive(layout, jnp.zeros(2), seen, jnp.zeros(1) + dth, k * 0.05, SimConfig().env)
-            _, logic = controller.act(logic, obs, seen, jnp.zeros(1) + dth, k * 0.05, layout, jnp.zeros(2))
+            return controller.act(logic, obs, seen, jnp.zeros(1) + dth, k * 0.05, layout, jnp.zeros(2))[1], None
+
+        logic, _ = jax.lax.scan(sample, logic, jnp.arange(1, 41))
         counts[spec] = int(logic.lambda_switches[0])
     assert counts["hybrid:band=0.85"] <= layout.n_obstacles - 1
     assert counts["hybrid"] > 10, counts
