@@ -132,3 +132,20 @@ def test_arc_plot(tmp_path):
     assert main(["arc", "--layout", "paper-4", "--agent", "authors-hybrid", "--start=-7,0.3", "--out", str(out)]) == 0
     assert_figure(out)
     assert main(["arc", "--layout", "paper-4", "--agent", "authors-normal", "--start=-7,0", "--out", str(out)]) == 2
+
+
+def test_trajectory_panels_widen_to_show_a_path_beyond_the_papers_frame(monkeypatch, tmp_path):
+    from multihyrl import layouts, plots
+    from multihyrl.experiments import make_controller
+    from multihyrl.sim import SimConfig, SquareWave, evaluate
+
+    assert plots.view_extent(np.array([[1.0, -2.0]])) == plots.PANEL_EXTENT  # the paper's frame by default
+    layout = layouts.load("canonical")
+    starts = np.array([[9.5, 0.0, 0.0], [-3.0, 2.0, 0.0]], np.float32)  # the first starts beyond x = 8
+    ev = evaluate(make_controller("normal"), layout, [SquareWave(0.0, 0.0)], starts,
+                  cfg=SimConfig(horizon=4, record_trajectory=True))
+    shown = {}
+    monkeypatch.setattr(plots, "save_figure", lambda fig, out, **kw: shown.setdefault("axes", fig.axes) and out)
+    plots.plot_evaluations([ev], tmp_path / "t.png")
+    lo, hi = shown["axes"][0].get_xlim()
+    assert hi >= 9.5 + 0.5 - 1e-6 and lo == -hi

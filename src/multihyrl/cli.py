@@ -315,7 +315,7 @@ def cmd_animate(args) -> None:
 
     from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
     from .experiments import make_controller
-    from .plots import attack_text
+    from .plots import attack_text, view_extent
     from .sim import SimConfig, SquareWave, evaluate
 
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
@@ -335,7 +335,7 @@ def cmd_animate(args) -> None:
     tracks = tracks_from(runs)
     frames = frame_samples(max(tr.end_sample for tr in tracks), args.fps)
     hybrid = next((i for i, tr in enumerate(tracks) if tr.q is not None), None)
-    extent = float(max(8.0, np.max(np.abs(np.concatenate([tr.position for tr in tracks]))) + 1.0))
+    extent = view_extent(np.concatenate([tr.position for tr in tracks]), margin=1.0)
     masks = None if hybrid is None else focused_set_masks(make_controller(agents[hybrid]).sets, layout,
                                                           layout.schedule(), frames, tracks[hybrid].lam, extent, 160)
     title = f"{layout.name}: {attack_text(attacks[0])}"

@@ -6,6 +6,7 @@ Matplotlib is imported lazily (the Agg backend), so nothing here slows down the 
 
 from __future__ import annotations
 
+import textwrap
 import threading
 from pathlib import Path
 
@@ -221,9 +222,22 @@ def _segments(trace_position, upto: int):
     return np.stack([p[:-1], p[1:]], axis=1)
 
 
-def draw_trajectories(ax, episodes, dt: float) -> None:
+PANEL_EXTENT = 8.0  # the half-width of Figs. 3 and 6's panels [m]; wider only when a path leaves it
+PANEL_TITLE_CHARS = 62  # a panel's title (7 pt) is wrapped to its 3.8-inch width
+SUPTITLE_CHARS_PER_INCH = 11  # the figure's heading (10 pt) is wrapped to the figure's width
+
+
+def view_extent(points, minimum: float = PANEL_EXTENT, margin: float = 0.5) -> float:
+    """Half-width of a square view centred on the origin that shows every point with `margin` to
+    spare, and never less than `minimum` (so the paper's figures keep their frame)."""
+    reach = float(np.max(np.abs(np.asarray(points)))) if np.size(points) else 0.0
+    return max(minimum, reach + margin)
+
+
+def draw_trajectories(ax, episodes, dt: float) -> float:
     """Every episode's trajectory: a hybrid agent's segments by the active q (`MODE_COLOURS`),
-    a memoryless agent's whole path by its outcome (`OUTCOME_COLOURS`); x at starts, o at ends."""
+    a memoryless agent's whole path by its outcome (`OUTCOME_COLOURS`); x at starts, o at ends.
+    Returns the largest |x| or |y| drawn, for `view_extent`."""
     from matplotlib.collections import LineCollection
 
     by_mode = "q_switches" in episodes.stats
@@ -240,6 +254,8 @@ def draw_trajectories(ax, episodes, dt: float) -> None:
     ax.plot(episodes.start[:, 0], episodes.start[:, 1], "x", color="k", ms=3, zorder=4)
     ax.plot(episodes.final_position[:, 0], episodes.final_position[:, 1], "o", mfc="none", color="k", ms=3,
             zorder=4)
+    drawn = np.concatenate([np.concatenate(segments).reshape(-1, 2), np.asarray(episodes.start)[:, :2]])
+    return float(np.max(np.abs(drawn)))
 
 
 def _legend_handles(hybrid: bool, memoryless: bool):
@@ -266,7 +282,7 @@ def plot_evaluations(evaluations, out: str | Path, titles: list[str] | None = No
     ncols = ncols or len(evaluations[0].attacks)
     nrows = int(np.ceil(len(panels) / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(3.8 * ncols, 4.2 * nrows + 0.9), squeeze=False)
-    kinds = set()
+    kinds, reach = set(), 0.0
     for n, (ev, i) in enumerate(panels):
         ax = axes[n // ncols][n % ncols]
         arr = ev.setting(i)
@@ -274,25 +290,31 @@ def plot_evaluations(evaluations, out: str | Path, titles: list[str] | None = No
             raise ValueError("plotting needs trajectories: evaluate with SimConfig(record_trajectory=True)")
         kinds.add("q_switches" in arr.stats)
         draw_obstacles(ax, ev.layout, ev.layout.setpoint)
-        draw_trajectories(ax, arr, PAPER.dt)
+        reach = max(reach, draw_trajectories(ax, arr, PAPER.dt))
         c = ev.counts(i)
         label = titles[n] if titles else f"{ev.agent}, {ev.layout.name}"
-        ax.set_title(f"{label}; {attack_text(ev.attacks[i])}\nreached {c['reached']}, settled {c['settled']}, "
+        label = textwrap.fill(f"{label}; {attack_text(ev.attacks[i])}", PANEL_TITLE_CHARS, break_on_hyphens=False)
+        ax.set_title(f"{label}\nreached {c['reached']}, settled {c['settled']}, "
                      f"stuck {c['stuck']}, collision {c['collision']}, out_of_bounds {c['out_of_bounds']}",
                      fontsize=7)
-        ax.set(xlim=(-8, 8), ylim=(-8, 8), aspect="equal")
         ax.set_xlabel("x [m]", fontsize=7)
         ax.set_ylabel("y [m]", fontsize=7)
         ax.tick_params(labelsize=6)
+    half = view_extent(reach)  # one frame for every panel, so that they compare at a glance
+    for n in range(len(panels)):
+        axes[n // ncols][n % ncols].set(xlim=(-half, half), ylim=(-half, half), aspect="equal")
     for n in range(len(panels), nrows * ncols):
         axes[n // ncols][n % ncols].axis("off")
     handles = _legend_handles(True in kinds, False in kinds)
     columns = min(len(handles), 2 * ncols + 1)
     fig.legend(handles=handles, loc="lower center", ncol=columns, fontsize=7, frameon=False)
-    fig.suptitle(title or "Closed-loop trajectories under observation noise (sample-and-hold, App. B.4)",
-                 fontsize=10)
+    heading = textwrap.fill(title or "Closed-loop trajectories under observation noise (sample-and-hold, App. B.4)",
+                            int(SUPTITLE_CHARS_PER_INCH * fig.get_figwidth()))
+    fig.suptitle(heading, fontsize=10)
     legend_inches = 0.22 * int(np.ceil(len(handles) / columns)) + 0.1
-    fig.tight_layout(rect=(0, legend_inches / fig.get_figheight(), 1, 0.98), h_pad=1.5)
+    heading_inches = 0.18 * heading.count("\n")
+    fig.tight_layout(rect=(0, legend_inches / fig.get_figheight(), 1, 0.98 - heading_inches / fig.get_figheight()),
+                     h_pad=1.5)
     return save_figure(fig, out, tight=False)
 
 
@@ -312,9 +334,9 @@ def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> 
     draw_obstacles(ax, ev.layout, ev.layout.setpoint, numbers=True)
     import jax
 
-    draw_trajectories(ax, jax.tree_util.tree_map(lambda x: x[episode:episode + 1], arr), dt)
+    half = view_extent(draw_trajectories(ax, jax.tree_util.tree_map(lambda x: x[episode:episode + 1], arr), dt))
     ax.legend(handles=_legend_handles(True, False), fontsize=7, loc="lower left")
-    ax.set(xlim=(-8, 8), ylim=(-8, 8), aspect="equal", xlabel="x [m]", ylabel="y [m]",
+    ax.set(xlim=(-half, half), ylim=(-half, half), aspect="equal", xlabel="x [m]", ylabel="y [m]",
            title=f"{ev.agent} on {ev.layout.name}, {attack_text(ev.attacks[setting])}: "
                  f"{EpisodeOutcome(int(arr.outcome[episode])).label}")
     t = dt * np.arange(min(k_end, len(q)))
