@@ -8,7 +8,15 @@ import pytest
 from multihyrl import layouts
 from multihyrl import sets as S
 from multihyrl.artifacts import ROOT
-from multihyrl.hybrid.policies import Clutter, Pursuit, moving_set_clearance, set_clearance, set_task, setpoint_at
+from multihyrl.hybrid.policies import (
+    Clutter,
+    Pursuit,
+    moving_set_clearance,
+    set_clearance,
+    set_task,
+    setpoint_at,
+    world_clearance,
+)
 
 pytestmark = pytest.mark.skipif(not (ROOT / "sets" / "sets.npz").exists(), reason="sets not shipped")
 
@@ -140,6 +148,34 @@ def test_clearance_is_zero_outside_the_set(sets):
     assert float(set_clearance(sets, 0, near_obstacle, layout)) <= 0.3 + 1e-5
 
 
+def test_the_world_barrier_prices_the_worlds_edge_like_the_sets(sets):
+    """docs/METHOD.md §12.6: with `world_barrier`, d <= the distance to the world's edge, and a step that
+    ends outside the world costs what a step outside M^ext_q costs; without it, the edge is free."""
+    from multihyrl import env as E
+
+    layout = layouts.load("canonical")
+    plain, walled = set_task(sets, 0), set_task(sets, 0, world_barrier=True)
+
+    def step(task, x, y):
+        state = E.EnvState(position=jnp.array([x, y]), heading=jnp.float32(0.0), step=jnp.int32(0))
+        _, r, _, _, info = task.transition(state, jnp.zeros(2))  # u = 0: the vehicle stays put
+        return float(r), bool(info["collision"])
+
+    assert float(world_clearance(jnp.array([9.7, -3.0]))) == pytest.approx(0.3)
+    assert float(world_clearance(jnp.array([-3.0, -10.5]))) == pytest.approx(-0.5)
+    assert float(set_clearance(sets, 0, jnp.array([-2.0, 9.7]), layout)) > 0.3  # in M^ext_0, far from its boundary
+    free, walled_near = step(plain, -2.0, 9.7)[0], step(walled, -2.0, 9.7)[0]
+    assert walled_near < free  # 0.3 from the edge: the barrier acts
+    assert step(plain, -2.0, 5.0) == step(walled, -2.0, 5.0)  # far from the edge: the paper's reward
+    out_free, out_walled = step(plain, -2.0, 10.5), step(walled, -2.0, 10.5)
+    outside_set = step(plain, -2.0, -2.0)  # in M^ext_1 \ M^ext_0: d = 0
+    assert out_free[1] is False and out_walled[1] is True
+    barrier_part = lambda r, task, x, y: r - float(E.reward_terms(  # noqa: E731
+        E.error_vector(task.params.setpoint, jnp.array([x, y]), jnp.float32(0.0)), jnp.inf))
+    assert barrier_part(out_walled[0], walled, -2.0, 10.5) == pytest.approx(
+        barrier_part(outside_set[0], plain, -2.0, -2.0), rel=1e-5)
+
+
 def test_the_outside_set_barrier_is_the_authors_reward(sets):
     """Inside M^ext_0 only the obstacle counts; just outside, the barrier of the clipped distance to
     the set plus 1 per second; far outside, the flat cost alone (the barrier is 0 beyond w_bev / 2)."""
@@ -180,7 +216,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
             "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
             "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25", "--far-start-heading", "away",
-            "--pursuit-fraction", "0.5"]
+            "--pursuit-fraction", "0.5", "--world-barrier"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
     # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
@@ -194,7 +230,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
     assert info["init_from"] == "normal" and info["steps"] == 512 and info["far_start_fraction"] == 0.25
-    assert info["far_start_heading"] == "away"
+    assert info["far_start_heading"] == "away" and info["world_barrier"] is True
     assert info["pursuit"] == {"fraction": 0.5, "max_speed": 0.8, "world_margin": 1.0, "path_checks": 11}
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args[:-1] + ["1.5"])

@@ -218,14 +218,14 @@ def cmd_train_hybrid(args) -> None:
         raise MultiHyRLError("train hybrid: --pursuit-fraction needs --set-barrier inside (docs/METHOD.md §12.5)")
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
                     set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction,
-                    far_start_heading=args.far_start_heading, pursuit=pursuit)
+                    far_start_heading=args.far_start_heading, pursuit=pursuit, world_barrier=args.world_barrier)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
                        "set_barrier": args.set_barrier, "clutter": clutter.to_dict(),
                        "far_start_fraction": args.far_start_fraction, "far_start_heading": args.far_start_heading,
-                       "pursuit": pursuit.to_dict()})
+                       "pursuit": pursuit.to_dict(), "world_barrier": args.world_barrier})
 
 
 def cmd_train_adversary(args) -> None:
@@ -642,6 +642,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "flag carrier a chaser follows (default 0: the paper's fixed p*; docs/METHOD.md §12.5)")
     p.add_argument("--pursuit-speed", type=float, default=0.8, metavar="V",
                    help="largest speed of a moving p*, m/s (uniform in [0, V]; default 0.8)")
+    p.add_argument("--world-barrier", action="store_true",
+                   help="the world's edge joins the barrier's boundaries, so that leaving the world costs what "
+                        "leaving M^ext_q costs (default off: the paper's reward; docs/METHOD.md §12.6)")
     p.add_argument("--set-barrier", choices=["inside", "outside"], default="inside",
                    help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
                         "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "

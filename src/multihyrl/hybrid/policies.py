@@ -53,6 +53,13 @@ def set_clearance(sets: Sets, q: int, position, layout, t=0.0):
     return jnp.where(to_set > 0, jnp.minimum(E.boundary_distance(layout, position, t), to_set), 0.0)
 
 
+def world_clearance(position, env: EnvConfig = PAPER):
+    """Distance from `position` to the world's edge (the square |x|, |y| <= world_bound), negative
+    outside it: with `set_task(..., world_barrier=True)` the edge joins the barrier's boundaries
+    (docs/METHOD.md §12.6)."""
+    return env.world_bound - jnp.max(jnp.abs(position), axis=-1)
+
+
 SET_BARRIERS = ("inside", "outside")
 """`inside`: Sec. 4.4's barrier on the set's boundary from inside; `outside`: the authors' release."""
 
@@ -257,7 +264,7 @@ def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
              critical_start_fraction: float = 0.0, set_barrier: str = "inside",
              clutter: Clutter = Clutter(), far_start_fraction: float = 0.0, far_start_heading: str = "towards",
-             pursuit: Pursuit = Pursuit()) -> Task:
+             pursuit: Pursuit = Pursuit(), world_barrier: bool = False) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
     Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
@@ -275,6 +282,9 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     With `pursuit.fraction` > 0, p* moves in that fraction of the episodes (`Pursuit`); the
     starts are drawn about p* at t = 0, the reward, the observation and "reached" follow the
     current p*, and the set's clearance is taken about it (`moving_set_clearance`).
+    With `world_barrier`, the clearance d is also at most the distance to the world's edge
+    (`world_clearance`), so that leaving the world costs what leaving the set costs (a project
+    option, docs/METHOD.md §12.6; the paper's reward has no such term).
     """
     for name, fraction in (("critical_start_fraction", critical_start_fraction),
                            ("far_start_fraction", far_start_fraction)):
@@ -348,13 +358,17 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
         t = nxt.step * env.dt
         if moving:
             clearance = moving_set_clearance(sets, q, nxt.position, here.layout, obstacle, here.setpoint, t)
-            reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
         elif set_barrier == "inside":
             clearance = set_clearance(sets, q, nxt.position, here.layout, t)
-            reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
         else:
             clearance, inside = outside_clearance(sets, q, nxt.position, here.layout, outside_grid, t)
-            reward, left = E.reward_terms(errors, clearance, env) - env.dt * (~inside), ~inside
+        if world_barrier:  # the world's edge bounds d like the obstacle's and the set's boundaries
+            clearance = jnp.minimum(clearance, jnp.maximum(world_clearance(nxt.position, env), 0.0))
+        if set_barrier == "outside":
+            left = ~inside | (world_clearance(nxt.position, env) <= 0) if world_barrier else ~inside
+            reward = E.reward_terms(errors, clearance, env) - env.dt * (~inside)
+        else:
+            reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
         if moving:
             nxt = PursuitState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners,
                                drift=state.drift)
