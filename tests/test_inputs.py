@@ -142,8 +142,12 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["experiment", "fig6", "--ics", "circle:7:4"], "--ics to robustness and random_layouts"),
     (["experiment", "fig3", "--first-seed", "6001"], "apply to random_layouts only"),
     (["experiment", "ctf", "--horizon", "20"], "--horizon applies to random_layouts only"),
-    (["experiment", "ctf", "--agent", "hybrid"], "--agent: not for ctf (its players are --red and --blue)"),
+    (["experiment", "ctf", "--agent", "hybrid"], "--agent: not for ctf (its players are --red and --blue;"),
     (["experiment", "ctf", "--runs", "3", "--attack", "square"], "--runs, --attack: not for ctf"),
+    (["experiment", "ctf", "--quick", "--layout", "paper-8"], "--layout, --quick: not for ctf"),
+    (["experiment", "ctf", "--eps-p", "0.1", "--first-seed", "3"], "--eps-p, --first-seed: not for ctf"),
+    (["animate", "--layout", "paper-4", "--start", "-6,1", "--noise", "0.1,0", "--attack", "square",
+      "--out", "x.gif"], "not both"),
     (["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0,0", "--attack", "square"],
      "not both"),
 ])
@@ -268,3 +272,10 @@ def test_random_layouts_from_the_command_line_take_their_draw_and_starts(capsys,
     assert doc["horizon_s"] == 20.0
     times = [e["time"] for r in doc["results"] for s in r["settings"] for e in s["episodes"]]
     assert len(times) == 8 and max(times) > 10.0  # starts facing away: some run past the paper's 10 s
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-0.1"])
+def test_a_pursuit_speed_that_is_not_a_finite_non_negative_number_is_a_usage_error(capsys, value):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "hybrid", "--mode", "0", "--pursuit-speed", value, "--out", "x"])
+    assert exc.value.code == 2 and "a number >= 0" in capsys.readouterr().err

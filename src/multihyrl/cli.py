@@ -324,7 +324,9 @@ def cmd_animate(args) -> None:
     start = _start(args, layout)
     from .sim.attacks import parse_attack
 
-    noise = numbers(args.noise, 2, "--noise", minimum=0.0)
+    if args.noise is not None and args.attack:
+        raise MultiHyRLError("give --noise (the square wave) or --attack, not both")
+    noise = numbers(args.noise or "0,0", 2, "--noise", minimum=0.0)
     attacks = parse_attack(args.attack, layout) if args.attack else [SquareWave(*noise)]
     if len(attacks) != 1:
         raise MultiHyRLError(f"--attack {args.attack}: an animation shows one attack setting (bias has several)")
@@ -347,10 +349,14 @@ def cmd_animate(args) -> None:
 def cmd_ctf(args) -> None:
     from .ctf import DEFAULT_NOISE, run_tournament
 
-    used = [flag for flag, value in (("--agent", args.agent), ("--runs", args.runs), ("--attack", args.attack))
-            if value is not None]
+    used = [flag for flag, value in (("--agent", args.agent), ("--runs", args.runs), ("--attack", args.attack),
+                                     ("--eps-p", args.eps_p), ("--eps-xi", args.eps_xi), ("--layout", args.layout),
+                                     ("--ics", args.ics), ("--n-layouts", args.n_layouts),
+                                     ("--first-seed", args.first_seed)) if value is not None]
+    used += ["--quick"] if args.quick else []
     if used:
-        raise MultiHyRLError(f"{', '.join(used)}: not for ctf (its players are --red and --blue)")
+        raise MultiHyRLError(f"{', '.join(used)}: not for ctf (its players are --red and --blue; its options "
+                             "--games, --seconds, --noise, --swap-bases, --noise-phase, --seed, --out)")
     result = run_tournament(args.out, games=args.games, seconds=args.seconds, noise=_noise(args, DEFAULT_NOISE),
                             seed=args.seed, swap_bases=args.swap_bases, red=args.red, blue=args.blue,
                             noise_phase=args.noise_phase, progress=not args.no_progress)
@@ -571,7 +577,8 @@ def _training_arguments(p, default_out: str | None, config_cls=None, *, model: s
     ppo = config_cls is None
     config_cls = config_cls or PPOConfig
     p.add_argument("--steps", type=POSITIVE_INT, help=steps_help)
-    p.add_argument("--out", default=default_out, required=default_out is None, metavar="DIR")
+    p.add_argument("--out", default=default_out, required=default_out is None, metavar="DIR",
+                   help="run folder (agent, checkpoints, curves)" + (f"; default {default_out}" if default_out else ""))
     p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
     if ppo:
         p.add_argument("--config", default="paper", help="preset name or a JSON file of PPOConfig fields")
@@ -579,7 +586,8 @@ def _training_arguments(p, default_out: str | None, config_cls=None, *, model: s
                        for name, f in config_cls.overridable().items())
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help=f"override one {'PPO field' if ppo else 'setting'} (repeatable). Fields: {fields}")
-    p.add_argument("--checkpoint-every", type=POSITIVE_INT, default=10, metavar="UPDATES")
+    p.add_argument("--checkpoint-every", type=POSITIVE_INT, default=10, metavar="UPDATES",
+                   help="save a resumable checkpoint every UPDATES updates (default 10)")
     p.add_argument("--snapshot-every", type=NONNEGATIVE_INT, default=0, metavar="UPDATES",
                    help=f"also keep the {model} every UPDATES updates under DIR/snapshots/ (0: never)")
 
@@ -609,8 +617,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_layout_validate)
     p = lsub.add_parser("random", help="a seeded random layout satisfying (O1)-(O3), as JSON", parents=[o["seed"]])
     p.add_argument("--obstacles", type=POSITIVE_INT, required=True)
-    p.add_argument("--radius", type=POSITIVE, default=0.5)
-    p.add_argument("--extent", type=POSITIVE, default=7.0, help="centres in [-extent, extent]^2")
+    p.add_argument("--radius", type=POSITIVE, default=0.5, help="obstacle radius (default 0.5)")
+    p.add_argument("--extent", type=POSITIVE, default=7.0, help="centres in [-extent, extent]^2 (default 7)")
     p.add_argument("--within", type=POSITIVE, default=None, metavar="R", help="centres also within R of p*")
     p.add_argument("--out", metavar="JSON")
     p.set_defaults(func=cmd_layout_random)
@@ -640,7 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pursuit-fraction", type=FRACTION, default=0.0, metavar="F",
                    help="fraction of episodes whose p* moves at a constant velocity away from the obstacle, as a "
                         "flag carrier a chaser follows (default 0: the paper's fixed p*; docs/METHOD.md §12.5)")
-    p.add_argument("--pursuit-speed", type=float, default=0.8, metavar="V",
+    p.add_argument("--pursuit-speed", type=NONNEGATIVE, default=0.8, metavar="V",
                    help="largest speed of a moving p*, m/s (uniform in [0, V]; default 0.8)")
     p.add_argument("--world-barrier", action="store_true",
                    help="the world's edge joins the barrier's boundaries, so that leaving the world costs what "
@@ -687,13 +695,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = csub.add_parser("normal", help="canonical setting, no noise: fraction reaching p*, touching the obstacle",
                         parents=[o["seed"], o["json"]])
     p.add_argument("--agent", default="normal", help="shipped agent name or path (default: the shipped normal agent)")
-    p.add_argument("--episodes", type=POSITIVE_INT, default=300)
+    p.add_argument("--episodes", type=POSITIVE_INT, default=300, help="episodes (default 300)")
     p.set_defaults(func=cmd_check_normal)
 
     p = sub.add_parser("evaluate", help="sample-and-hold closed-loop evaluation under measurement noise (App. B.4)",
                        parents=[o["layout"], o["noise"], o["ics"], o["setpoint"], o["seed"], o["progress"]])
     p.add_argument("--agent", default="normal", help="shipped agent name, agent file or hybrid spec (docs/CLI.md)")
-    p.add_argument("--substeps", type=POSITIVE_INT, default=10, help="event-detection chords per 50 ms hold")
+    p.add_argument("--substeps", type=POSITIVE_INT, default=10,
+                   help="event-detection chords per 50 ms hold (default 10)")
     p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
                    help="an attack instead of --noise (repeatable): square, uniform, bias, action, lookahead, "
                         "switch, learned:NAME_OR_DIR (docs/CLI.md); default budget 0.2,0")
@@ -703,7 +712,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("arc", help="one hybrid episode: trajectory by active policy, q and lambda against time",
                        parents=[o["layout"], o["seed"]])
-    p.add_argument("--agent", default="hybrid")
+    p.add_argument("--agent", default="hybrid", help="a hybrid agent or spec (default hybrid)")
     p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
     p.add_argument("--noise", default="0.2,0", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0.2,0)")
     p.add_argument("--out", required=True, metavar="PNG")
@@ -713,7 +722,7 @@ def build_parser() -> argparse.ArgumentParser:
                        parents=[o["layout"], o["seed"], o["progress"]])
     p.add_argument("--agent", action="append", help="agent(s) to draw (repeatable; default: normal and hybrid)")
     p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
-    p.add_argument("--noise", default="0,0", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0,0)")
+    p.add_argument("--noise", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0,0)")
     p.add_argument("--attack", metavar="KIND[:EPS_P,EPS_XI]", help="an attack instead of --noise (see evaluate)")
     p.add_argument("--seconds", type=POSITIVE, default=10.0, help="run length (default 10)")
     p.add_argument("--fps", type=POSITIVE, default=20.0, help="frames per second of run time (default 20: one per "
@@ -729,8 +738,9 @@ def build_parser() -> argparse.ArgumentParser:
                        for name, fn in sorted(EXPERIMENTS.items())) + "; ctf takes --red / --blue)")
     p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
     p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
-                   help="robustness: attack kinds to run (default: all); fig3 / fig6 / fig9: attacks replacing "
-                        "the square-wave settings (repeatable; see evaluate)")
+                   help="robustness: attack kinds to run, KIND alone (its budgets are --eps-p / --eps-xi; "
+                        "default: all); fig3 / fig6 / fig9: attacks replacing the square-wave settings, "
+                        "KIND[:EPS_P,EPS_XI] (repeatable; see evaluate)")
     p.add_argument("--eps-p", action="append", type=NONNEGATIVE, help="robustness: eps_p budgets at eps_xi = 0")
     p.add_argument("--eps-xi", action="append", type=NONNEGATIVE, help="robustness: eps_xi budgets at eps_p = 0")
     p.add_argument("--layout", action="append", metavar="NAME|FILE", help="robustness: layouts ('holdout': the "
@@ -755,11 +765,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ctf: the blue player (default hybrid)")
     p.add_argument("--noise-phase", choices=["fixed", "random"], default=CTF_DEFAULTS["noise_phase"],
                    help="ctf: square-wave phase, the same in every game or a coin flip per game (default fixed)")
-    p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--out", default="out", metavar="DIR", help="default out")
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("select", help="choose (pi_0, pi_1) among candidates on validation layouts",
-                       parents=[o["noise"], o["seed"], o["json"], o["progress"]])
+                       parents=[o["noise"], o["seed"], o["progress"]])
+    p.add_argument("--json", metavar="PATH", help="also write every candidate's scores and the choice as JSON here "
+                                                  "(stdout gets the Markdown table)")
     p.add_argument("--pi0", nargs="+", required=True, metavar="AGENT", help="pi_0 candidates (names or files)")
     p.add_argument("--pi1", nargs="+", required=True, metavar="AGENT", help="pi_1 candidates")
     p.add_argument("--layout", nargs="+", required=True, metavar="NAME|FILE",
@@ -773,14 +785,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("critical-points", help="Algorithm 1: critical points of an agent (canonical setting)",
                        parents=[o["seed"], o["progress"]])
-    p.add_argument("--agent", default="normal")
-    p.add_argument("--out", default="out/critical_points.npz", metavar="FILE")
+    p.add_argument("--agent", default="normal", help="the agent whose critical points (default normal)")
+    p.add_argument("--out", default="out/critical_points.npz", metavar="FILE", help="default out/critical_points.npz")
     p.add_argument("--iterations", type=POSITIVE_INT, help="n_it (default 20, docs/METHOD.md §6)")
     p.set_defaults(func=cmd_critical_points)
     p = sub.add_parser("partition", help="build the extended overlapping sets from critical points (Sec. 4.3)",
                        parents=[o["progress"]])
     p.add_argument("--critical", default=None, metavar="FILE", help="default: the shipped critical points")
-    p.add_argument("--out", default="out/sets.npz", metavar="FILE")
+    p.add_argument("--out", default="out/sets.npz", metavar="FILE", help="default out/sets.npz")
     p.add_argument("--pure-svm", action="store_true",
                    help="the paper's pure SVM labels (default: the rough overlap S1-S3 is kept after smoothing)")
     p.add_argument("--s3-outside-obstacle", action="store_true",
@@ -804,25 +816,26 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")
     p = bsub.add_parser("env", help="batched reset+step with images, env-steps/s", parents=[o["seed"], o["json"]])
-    p.add_argument("--layout", default="paper-8")
-    p.add_argument("--batch-size", type=POSITIVE_INT, default=1024)
-    p.add_argument("--steps", type=POSITIVE_INT, default=200, help="steps per env in one timed rollout")
-    p.add_argument("--repeats", type=POSITIVE_INT, default=3)
+    p.add_argument("--layout", default="paper-8", help="default paper-8")
+    p.add_argument("--batch-size", type=POSITIVE_INT, default=1024, help="environments (default 1024)")
+    p.add_argument("--steps", type=POSITIVE_INT, default=200, help="steps per env in one timed rollout (default 200)")
+    p.add_argument("--repeats", type=POSITIVE_INT, default=3, help="timed rollouts, the best kept (default 3)")
     p.set_defaults(func=cmd_bench_env)
     p = bsub.add_parser("train", help="end-to-end PPO loop with the paper config, env-steps/s",
                         parents=[o["seed"], o["json"]])
-    p.add_argument("--updates", type=POSITIVE_INT, default=2, help="PPO updates timed after a warm-up update")
-    p.add_argument("--config", default="paper", choices=["paper"])
+    p.add_argument("--updates", type=POSITIVE_INT, default=2,
+                   help="PPO updates timed after a warm-up update (default 2)")
+    p.add_argument("--config", default="paper", choices=["paper"], help="default paper")
     p.set_defaults(func=cmd_bench_train)
     p = bsub.add_parser("adversary", help="the learned adversary's PPO against a victim, samples/s",
                         parents=[o["seed"], o["json"]])
-    p.add_argument("--victim", default="normal", metavar="AGENT")
-    p.add_argument("--updates", type=POSITIVE_INT, default=3, help="updates timed after a warm-up update")
+    p.add_argument("--victim", default="normal", metavar="AGENT", help="default normal")
+    p.add_argument("--updates", type=POSITIVE_INT, default=3, help="updates timed after a warm-up update (default 3)")
     p.set_defaults(func=cmd_bench_adversary)
     p = bsub.add_parser("sets", help="set-membership queries per second (Sets.contains) on a layout",
                         parents=[o["json"]])
-    p.add_argument("--layout", default="paper-10")
-    p.add_argument("--batch", type=POSITIVE_INT, default=1_000_000)
+    p.add_argument("--layout", default="paper-10", help="default paper-10")
+    p.add_argument("--batch", type=POSITIVE_INT, default=1_000_000, help="queries per timed call (default 1,000,000)")
     p.set_defaults(func=cmd_bench_sets)
     return parser
 
