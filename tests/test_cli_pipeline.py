@@ -59,6 +59,27 @@ def test_hybrid_agent_spec(tmp_path):
     assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid:pi0=nope", "--ics", "circle:7:4"]) == 2
 
 
+def test_hybrid_clutter_is_the_cluttered_pair_with_the_cap_and_its_parts_can_be_replaced():
+    """`hybrid-clutter` = the shipped cluttered pi_0 / pi_1, the shipped sets and e_p capped at the
+    training range of its starts (6 m); its parts are replaced like `hybrid`'s."""
+    from multihyrl.config import PAPER
+    from multihyrl.experiments import make_controller
+
+    clutter, spelled = make_controller("hybrid-clutter"), make_controller(
+        f"hybrid:pi0={ROOT / 'clutter' / 'pi0' / 'agent.npz'},pi1={ROOT / 'clutter' / 'pi1' / 'agent.npz'},e_p_cap=6")
+    assert clutter.e_p_cap == spelled.e_p_cap == PAPER.start_setpoint_max
+    for a, b in zip(jax.tree.leaves((clutter.pi0, clutter.pi1, clutter.sets.labels)),
+                    jax.tree.leaves((spelled.pi0, spelled.pi1, spelled.sets.labels))):
+        np.testing.assert_array_equal(a, b)
+    shipped = make_controller("hybrid")
+    assert not np.array_equal(jax.tree.leaves(clutter.pi0)[0], jax.tree.leaves(shipped.pi0)[0])
+    assert make_controller("hybrid-clutter:e_p_cap=0,turn_band=0").e_p_cap == 0.0
+    from multihyrl.robustness import band_of  # the robustness grid certifies the band of any MultiHyRL agent
+
+    assert band_of("hybrid-clutter:band=0.5") == band_of("authors-hybrid:band=0.5") == 0.5 and band_of("normal") == 0
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid-clutter:pi3=x", "--ics", "circle:7:4"]) == 2
+
+
 def test_select_ranks_pairs_by_their_failures(tmp_path):
     """`multihyrl select`: every (pi_0, pi_1) pair, its failures the same as `evaluate` gives the
     corresponding `hybrid:pi0=...,pi1=...` agent, rows sorted best first."""
@@ -149,3 +170,16 @@ def test_trajectory_panels_widen_to_show_a_path_beyond_the_papers_frame(monkeypa
     plots.plot_evaluations([ev], tmp_path / "t.png")
     lo, hi = shown["axes"][0].get_xlim()
     assert hi >= 9.5 + 0.5 - 1e-6 and lo == -hi
+
+
+def test_every_shipped_agent_loads_and_records_what_made_it():
+    """Each name of `artifacts.AGENTS` loads (its sidecar matches its arrays), and this project's
+    agents record the command, seed and steps that trained them."""
+    from multihyrl.artifacts import load_policy
+    from multihyrl.learning.checkpoint import read_sidecar
+
+    for name, path in AGENTS.items():
+        load_policy(name)
+        if not name.startswith("authors-"):
+            meta = read_sidecar(path)
+            assert meta["command"].startswith("multihyrl ") and meta["steps"] > 0 and "seed" in meta, name

@@ -23,8 +23,12 @@ AGENTS = {
     "normal-noise": ROOT / "normal-noise" / "agent.npz",
     "pi0": ROOT / "pi0" / "agent.npz",
     "pi1": ROOT / "pi1" / "agent.npz",
+    # pi_0 / pi_1 trained among partner obstacles (`hybrid-clutter`; docs/ARTIFACTS.md)
+    "clutter-pi0": ROOT / "clutter" / "pi0" / "agent.npz",
+    "clutter-pi1": ROOT / "clutter" / "pi1" / "agent.npz",
 }
-"""Shipped agents by name: this project's (Sec. 3.2 normal agent) and the authors' (`authors-*`)."""
+"""Shipped agents by name: this project's (Sec. 3.2 normal agent, pi_0 / pi_1 and the cluttered
+pair) and the authors' (`authors-*`)."""
 
 
 def agent_path(name_or_path: str | Path) -> Path:

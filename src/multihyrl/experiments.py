@@ -15,34 +15,45 @@ from pathlib import Path
 
 from . import layouts, report
 from .artifacts import ROOT, agent_path, load_policy
-from .config import EVAL, EnvConfig
+from .config import EVAL, PAPER, EnvConfig
 from .errors import MultiHyRLError
 from .sim import PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate, plot_evaluations
 from .sim.evaluate import switch_counts
 from .sim.ics import for_layout
 
+HYBRID_FAMILIES = {
+    "hybrid": {"pi0": "pi0", "pi1": "pi1", "sets": None},
+    "authors-hybrid": {"pi0": "authors-pi0", "pi1": "authors-pi1", "sets": "authors"},
+    # e_p capped at the farthest training start from p* (EnvConfig.start_setpoint_max, docs/METHOD.md §10.2)
+    "hybrid-clutter": {"pi0": "clutter-pi0", "pi1": "clutter-pi1", "sets": None,
+                       "e_p_cap": f"{PAPER.start_setpoint_max:g}"},
+}
+"""The shipped MultiHyRL agents by name and the parts each starts from (`make_controller`):
+`hybrid` the package default (this project's pi_0, pi_1 and sets), `authors-hybrid` the authors',
+`hybrid-clutter` the pair trained among partner obstacles, with e_p capped at its training range
+(docs/ARTIFACTS.md; docs/RESULTS.md, "hybrid-clutter")."""
+
 
 def make_controller(agent: str):
-    """A controller from an agent name or file: `normal` (or any policy), `hybrid` (the shipped
-    pi_0, pi_1 and sets under the supervisor of Sec. 4.5), `authors-hybrid` (the authors'), or
-    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA,turn_band=RAD` (any
-    part replaced: agent names or files, `sets=authors` for the authors' sets, the jump map variant
-    of `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis,
-    `band=BETA` for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1, and
-    `turn_band=RAD` for the heading error's hysteresis band, §10.1, 0 for the paper's supervisor, and
-    `e_p_cap=METRES` for the largest distance to p* the policies see, §10.2, 0 for off);
-    `authors-hybrid:...` takes the same parts, from the authors' pi_0, pi_1 and sets."""
+    """A controller from an agent name or file: `normal` (or any policy), or a MultiHyRL agent of
+    `HYBRID_FAMILIES` (`hybrid`, `authors-hybrid`, `hybrid-clutter`: pi_0, pi_1 and sets under the
+    supervisor of Sec. 4.5), optionally with parts replaced:
+    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA,turn_band=RAD,e_p_cap=M`
+    (agent names or files, `sets=authors` for the authors' sets, the jump map variant of
+    `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis, `band=BETA`
+    for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1, `turn_band=RAD` for
+    the heading error's hysteresis band, §10.1, 0 for the paper's supervisor, and `e_p_cap=METRES`
+    for the largest distance to p* the policies see, §10.2, 0 for off)."""
     from .hybrid.sets import load
     from .hybrid.supervisor import E_P_CAP, JUMP_MAPS, TURN_BAND, HybridController, centre_line_of
     from .parsing import number
 
-    authors = agent == "authors-hybrid" or agent.startswith("authors-hybrid:")
-    if authors or agent == "hybrid" or agent.startswith("hybrid:"):
-        parts = {"pi0": "authors-pi0" if authors else "pi0", "pi1": "authors-pi1" if authors else "pi1",
-                 "sets": "authors" if authors else None, "jump": "eq11", "hysteresis": "on", "band": "0",
-                 "turn_band": str(TURN_BAND), "e_p_cap": str(E_P_CAP)}
+    family = agent.partition(":")[0]
+    if family in HYBRID_FAMILIES:
+        parts = {"jump": "eq11", "hysteresis": "on", "band": "0", "turn_band": str(TURN_BAND),
+                 "e_p_cap": str(E_P_CAP), **HYBRID_FAMILIES[family]}
         choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
-        usage = (f"expected {agent.partition(':')[0]}:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},"
+        usage = (f"expected {family}:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},"
                  f"hysteresis=on|off,band=METRES,turn_band=RADIANS,e_p_cap=METRES (any subset)")
         for item in filter(None, agent.partition(":")[2].split(",")):
             key, eq, value = item.partition("=")

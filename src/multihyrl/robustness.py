@@ -278,8 +278,11 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
 
 
 def band_of(agent: str) -> float:
-    """The band rule's beta of an agent spec (`hybrid:...,band=B`), 0 for any other agent."""
-    for item in agent.partition(":")[2].split(",") if agent.startswith("hybrid:") else ():
+    """The band rule's beta of a MultiHyRL agent spec (`hybrid:...,band=B`, any of
+    `experiments.HYBRID_FAMILIES`), 0 for any other agent."""
+    from .experiments import HYBRID_FAMILIES
+
+    for item in agent.partition(":")[2].split(",") if agent.partition(":")[0] in HYBRID_FAMILIES else ():
         key, _, value = item.partition("=")
         if key == "band":
             return float(value)
