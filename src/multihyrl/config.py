@@ -19,10 +19,20 @@ def _tuples(value):
     return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
 
 
+def _item_type(hint):
+    """X for a `tuple[X, ...]` hint whose X is a config dataclass, else None."""
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple and len(args) == 2 and args[1] is Ellipsis \
+            and dataclasses.is_dataclass(args[0]):
+        return args[0]
+    return None
+
+
 def config_from_dict(cls: type, data: Mapping):
     """A config dataclass from its `dataclasses.asdict` / JSON form.
 
-    Nested config dataclasses are rebuilt from their dicts, lists become tuples, missing
+    Nested config dataclasses are rebuilt from their dicts (a `tuple[Config, ...]` field from a
+    list of dicts), other lists become tuples, missing
     fields take their defaults; an unknown field is a `TypeError` naming it.
     """
     fields = {f.name for f in dataclasses.fields(cls)}
@@ -33,8 +43,11 @@ def config_from_dict(cls: type, data: Mapping):
     kwargs = {}
     for name, value in data.items():
         kind = hints.get(name)
+        item = _item_type(kind)
         if dataclasses.is_dataclass(kind) and isinstance(value, Mapping):
             kwargs[name] = config_from_dict(kind, value)
+        elif item is not None and isinstance(value, (list, tuple)):
+            kwargs[name] = tuple(config_from_dict(item, v) if isinstance(v, Mapping) else v for v in value)
         else:
             kwargs[name] = _tuples(value)
     return cls(**kwargs)

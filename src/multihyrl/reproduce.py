@@ -41,7 +41,7 @@ from .config import PAPER, EnvConfig, config_from_dict
 from .errors import MultiHyRLError
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
-from .hybrid.policies import Clutter
+from .hybrid.policies import FAR_START_HEADINGS, Clutter, Pursuit
 from .hybrid.supervisor import E_P_CAP, TURN_BAND
 from .learning.ppo import PPOConfig
 
@@ -52,17 +52,38 @@ FORMAT = "multihyrl-reproduce/1"
 
 
 @dataclass(frozen=True)
+class FineTune:
+    """One more `train hybrid` run of pi_q from the previous run's final weights, with its own episode
+    distribution (beyond the paper): p* moving in a fraction of the episodes (`pursuit`, docs/METHOD.md
+    §12.5) and far starts (`far_start_fraction`, `far_start_heading`, §12.4); the pi stage's PPO
+    settings, `steps` env steps, PPO seed = the stage's seed + `seed_offset`."""
+
+    steps: int
+    seed_offset: int
+    pursuit: Pursuit = field(default_factory=Pursuit)
+    far_start_fraction: float = 0.0
+    far_start_heading: str = "towards"  # `hybrid.policies.FAR_START_HEADINGS`
+
+    def __post_init__(self):
+        if self.steps < 1:
+            raise ValueError(f"a fine-tune needs steps >= 1, got {self.steps}")
+        if self.far_start_heading not in FAR_START_HEADINGS:
+            raise ValueError(f"far_start_heading must be one of {FAR_START_HEADINGS}, got {self.far_start_heading!r}")
+
+
+@dataclass(frozen=True)
 class HybridTraining:
     """How one pi_q is trained (Sec. 4.4, docs/METHOD.md §12): PPO from a fresh init on the
     canonical setting restricted to M^ext_q, among 0-3 partner obstacles per episode (`clutter`,
-    docs/METHOD.md §12.3; `Clutter()` is the paper's one-obstacle task); the final weights are
-    kept (no selection)."""
+    docs/METHOD.md §12.3; `Clutter()` is the paper's one-obstacle task), then the `fine_tunes` in
+    turn; the final weights are kept (no selection)."""
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     set_barrier: str = "inside"  # `hybrid.policies.SET_BARRIERS`
     critical_start_fraction: float = 0.0
     clutter: Clutter = field(default_factory=lambda: Clutter(max_partners=3))
     snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`, read by pi_curve; 0: none)
+    fine_tunes: tuple[FineTune, ...] = ()  # then these, in turn, each from the last's weights (`DIR/piQ/tune-K/`)
 
 
 @dataclass(frozen=True)
@@ -237,7 +258,8 @@ class Context:
             return str(self.dir("normal") / "agent.npz")
         if name == "hybrid" or name.startswith("hybrid:"):
             extra = name.partition(":")[2]
-            pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1 else self.dir(f"pi{q}") for q in (0, 1)}
+            pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1 else final_pi(self, q, self.cfg.seed + q)
+                  for q in (0, 1)}
             return (f"hybrid:pi0={pi[0] / 'agent.npz'},pi1={pi[1] / 'agent.npz'},"
                     f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else "")
                     + _supervisor_of(self.cfg))
@@ -319,11 +341,46 @@ def _run_pi(ctx: Context, q: int) -> None:
     task = set_task(load(sets), q, cfg.env, layout=ctx.canonical,
                     critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier,
                     clutter=training.clutter)
+    meta = {"mode": q, "set_barrier": training.set_barrier, "critical_start_fraction": training.critical_start_fraction,
+            "clutter": training.clutter.to_dict(), "sets_sha256": read_sets_sidecar(sets)["sha256"]}
     for seed in pi_seeds(ctx.cfg, q):
         _train(ctx, f"pi{q}", cfg, seed, here=pi_dir(ctx, q, seed), task=task, snapshot_every=training.snapshot_every,
-               extra_meta={"init_from": "none", "mode": q, "set_barrier": training.set_barrier,
-                           "critical_start_fraction": training.critical_start_fraction,
-                           "clutter": training.clutter.to_dict(), "sets_sha256": read_sets_sidecar(sets)["sha256"]})
+               extra_meta={"init_from": "none", **meta})
+        for k, tune in enumerate(training.fine_tunes):
+            _fine_tune(ctx, q, training, tune, cfg, seed, pi_dir(ctx, q, seed) / (f"tune-{k}" if k else ""),
+                       pi_dir(ctx, q, seed) / f"tune-{k + 1}", load(sets), meta)
+
+
+def _fine_tune(ctx: Context, q: int, training: HybridTraining, tune: FineTune, cfg: PPOConfig, seed: int,
+               previous: Path, here: Path, sets, meta: dict) -> None:
+    """One `FineTune` of pi_q into `here`, from the final weights in `previous`. A run left in `here`
+    from other weights (a base run since continued) is started over, never resumed."""
+    from .hybrid.policies import set_task
+    from .learning.checkpoint import load_agent, read_sidecar
+
+    init_params, _ = load_agent(previous / "agent.npz")
+    init_sha256 = read_sidecar(previous / "agent.npz")["params_sha256"]
+    marker = here / "init.json"
+    if here.exists() and (not marker.exists() or json.loads(marker.read_text()).get("init_sha256") != init_sha256):
+        shutil.rmtree(here)
+    here.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps({"init_from": str(previous / "agent.npz"), "init_sha256": init_sha256}) + "\n")
+    task = set_task(sets, q, cfg.env, layout=ctx.canonical, set_barrier=training.set_barrier,
+                    critical_start_fraction=training.critical_start_fraction,
+                    clutter=training.clutter, far_start_fraction=tune.far_start_fraction,
+                    far_start_heading=tune.far_start_heading, pursuit=tune.pursuit)
+    _train(ctx, f"pi{q}", cfg.replace(total_steps=tune.steps), seed + tune.seed_offset, here=here, task=task,
+           init_from=init_params, extra_meta={**meta, "init_from": str(previous / "agent.npz"),
+                                              "init_sha256": init_sha256, "far_start_fraction": tune.far_start_fraction,
+                                              "far_start_heading": tune.far_start_heading,
+                                              "pursuit": tune.pursuit.to_dict()})
+
+
+def final_pi(ctx: Context, q: int, seed: int) -> Path:
+    """The folder of pi_q's final weights for `seed`: its last fine-tune's, or the base run's."""
+    training = ctx.cfg.pi0 if q == 0 else ctx.cfg.pi1
+    tunes = len(training.fine_tunes)
+    return pi_dir(ctx, q, seed) / f"tune-{tunes}" if tunes else pi_dir(ctx, q, seed)
 
 
 SELECTION_RULE = "no collision from either start set, then the fewest failures facing p*, then the lowest seeds"
@@ -350,7 +407,7 @@ def run_select(ctx: Context) -> None:
     pairs = [(s0, s1) for s0 in pi_seeds(ctx.cfg, 0) for s1 in pi_seeds(ctx.cfg, 1)]
 
     def agent(pair: tuple[int, int]) -> str:
-        return (f"hybrid:pi0={pi_dir(ctx, 0, pair[0]) / 'agent.npz'},pi1={pi_dir(ctx, 1, pair[1]) / 'agent.npz'},"
+        return (f"hybrid:pi0={final_pi(ctx, 0, pair[0]) / 'agent.npz'},pi1={final_pi(ctx, 1, pair[1]) / 'agent.npz'},"
                 f"sets={sets}" + _supervisor_of(ctx.cfg))
 
     harnesses = {"facing": sel.layouts, **({"away": dataclasses.replace(sel.layouts, ics=sel.away_ics)}
@@ -370,7 +427,7 @@ def run_select(ctx: Context) -> None:
     for q, seed in ((0, chosen["pi0_seed"]), (1, chosen["pi1_seed"])):
         (here / f"pi{q}").mkdir(exist_ok=True)
         for name in ("agent.npz", "agent.json"):
-            shutil.copy2(pi_dir(ctx, q, seed) / name, here / f"pi{q}" / name)
+            shutil.copy2(final_pi(ctx, q, seed) / name, here / f"pi{q}" / name)
     write_json({"harnesses": {h: dataclasses.asdict(r) for h, r in harnesses.items()}, "rows": rows,
                 "chosen": chosen, "rule": SELECTION_RULE}, here / "selection.json")
     (here / "selection.md").write_text(markdown_table(rows) + f"\n\nChosen: pi_0 seed {chosen['pi0_seed']}, "
@@ -499,9 +556,10 @@ STAGES: tuple[Stage, ...] = (
     Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical), run_critical, run_critical.__doc__),
     Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition), run_partition,
           run_partition.__doc__),
-    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, c.pi0, *_seeds_key(c)), lambda ctx: _run_pi(ctx, 0),
-          _run_pi.__doc__, trains=True, budget=lambda c: c.pi0.ppo.n_updates),
-    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, c.pi1, *_seeds_key(c)), lambda ctx: _run_pi(ctx, 1),
+    Stage("pi0", ("partition",), lambda c: (c.seed, c.env, _training_key(c.pi0), *_seeds_key(c)),
+          lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__, trains=True, budget=lambda c: c.pi0.ppo.n_updates),
+    Stage("pi1", ("partition",), lambda c: (c.seed, c.env, _training_key(c.pi1), *_seeds_key(c)),
+          lambda ctx: _run_pi(ctx, 1),
           _run_pi.__doc__, trains=True, budget=lambda c: c.pi1.ppo.n_updates),
     Stage("select", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.pi_seeds, c.selection, _supervisor_key(c)), run_select, run_select.__doc__),
@@ -529,6 +587,13 @@ STAGES: tuple[Stage, ...] = (
           run_robustness, run_robustness.__doc__),
 )
 STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def _training_key(training: HybridTraining) -> dict:
+    """A pi stage's training settings in its key, `fine_tunes` only when there are some (so a
+    configuration without them keeps the keys of before they existed)."""
+    settings = dataclasses.asdict(training)
+    return settings if training.fine_tunes else {k: v for k, v in settings.items() if k != "fine_tunes"}
 
 
 def _seeds_key(cfg: ReproduceConfig) -> tuple[int, ...]:
