@@ -113,25 +113,26 @@ def test_fine_tunes_train_pi_q_further_from_the_base_runs_weights_and_make_the_p
 
     copy = tmp_path / "tuned"
     shutil.copytree(quick, copy)
-    tunes = (R.FineTune(steps=512, seed_offset=40, pursuit=Pursuit(fraction=0.5)),
-             R.FineTune(steps=512, seed_offset=50, far_start_fraction=0.25, far_start_heading="away"))
-    cfg = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(R.QUICK.pi0, fine_tunes=tunes),
-                              pi1=dataclasses.replace(R.QUICK.pi1, fine_tunes=tunes[:1]))
+    # one episode distribution for both (one compiled update), pi_1 without fine-tunes
+    tunes = tuple(R.FineTune(steps=512, seed_offset=k, pursuit=Pursuit(fraction=0.5), far_start_fraction=0.25,
+                             far_start_heading="away") for k in (40, 50))
+    cfg = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(R.QUICK.pi0, fine_tunes=tunes))
     base = read_sidecar(copy / "pi0" / "agent.npz")
     result = R.reproduce(copy, cfg, until="pi1", progress=False, log=_quiet)
-    assert _ran(result) == ["pi0", "pi1"]
+    assert _ran(result) == ["pi0"]
     assert read_sidecar(copy / "pi0" / "agent.npz")["params_sha256"] == base["params_sha256"]  # not retrained
     first, second = (read_sidecar(copy / "pi0" / f"tune-{k}" / "agent.npz") for k in (1, 2))
     assert first["init_sha256"] == base["params_sha256"] and second["init_sha256"] == first["params_sha256"]
-    assert (first["seed"], second["seed"]) == (40, 50) and first["pursuit"]["fraction"] == 0.5
+    assert (first["seed"], second["seed"]) == (40, 50) and second["pursuit"]["fraction"] == 0.5
     assert (second["far_start_fraction"], second["far_start_heading"]) == (0.25, "away") and second["steps"] == 512
     ctx = R.Context(cfg, copy)
     assert ctx.agent("hybrid").startswith(f"hybrid:pi0={copy / 'pi0' / 'tune-2' / 'agent.npz'},"
-                                          f"pi1={copy / 'pi1' / 'tune-1' / 'agent.npz'},")
+                                          f"pi1={copy / 'pi1' / 'agent.npz'},")
     assert _ran(R.reproduce(copy, cfg, until="pi1", progress=False, log=_quiet)) == []
     # a config file spells them as arrays of tables
     path = tmp_path / "tunes.toml"
-    path.write_text('[[pi0.fine_tunes]]\nsteps = 512\nseed_offset = 40\npursuit = {fraction = 0.5}\n')
+    path.write_text('[[pi0.fine_tunes]]\nsteps = 512\nseed_offset = 40\npursuit = {fraction = 0.5}\n'
+                    'far_start_fraction = 0.25\nfar_start_heading = "away"\n')
     assert R.load_config(path, quick=True).pi0.fine_tunes == tunes[:1]
 
 
