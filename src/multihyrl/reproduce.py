@@ -338,7 +338,8 @@ def _run_pi(ctx: Context, q: int) -> None:
     training = ctx.cfg.pi0 if q == 0 else ctx.cfg.pi1
     cfg = ctx.ppo(training.ppo)
     sets = ctx.dir("partition") / "sets.npz"
-    task = set_task(load(sets), q, cfg.env, layout=ctx.canonical,
+    loaded = load(sets)
+    task = set_task(loaded, q, cfg.env, layout=ctx.canonical,
                     critical_start_fraction=training.critical_start_fraction, set_barrier=training.set_barrier,
                     clutter=training.clutter)
     meta = {"mode": q, "set_barrier": training.set_barrier, "critical_start_fraction": training.critical_start_fraction,
@@ -348,7 +349,7 @@ def _run_pi(ctx: Context, q: int) -> None:
                extra_meta={"init_from": "none", **meta})
         for k, tune in enumerate(training.fine_tunes):
             _fine_tune(ctx, q, training, tune, cfg, seed, pi_dir(ctx, q, seed) / (f"tune-{k}" if k else ""),
-                       pi_dir(ctx, q, seed) / f"tune-{k + 1}", load(sets), meta)
+                       pi_dir(ctx, q, seed) / f"tune-{k + 1}", loaded, meta)
 
 
 def _fine_tune(ctx: Context, q: int, training: HybridTraining, tune: FineTune, cfg: PPOConfig, seed: int,
