@@ -321,3 +321,38 @@ def test_train_hybrid_with_clutter_records_it_and_refuses_a_layout(tmp_path, cap
     assert info["clutter"]["max_partners"] == 2
     assert main(base + ["--out", str(tmp_path / "no"), "--set", "layout=paper-8"]) != 0
     assert "canonical setting" in capsys.readouterr().err and not (tmp_path / "no").exists()
+
+
+def test_the_obstacle_margin_prices_obstacles_as_if_they_were_larger(sets):
+    """docs/METHOD.md §12.7: with `obstacle_margin` m the barrier's d is the set clearance of the layout
+    with every radius grown by m; collisions keep the true radii; m = 0 is the paper's reward."""
+    from multihyrl import env as E
+    from multihyrl.hybrid.policies import inflated
+
+    layout = layouts.load("canonical")
+    centre, radius = np.asarray(layout.centres)[0], float(np.asarray(layout.radii)[0])
+    plain, priced = set_task(sets, 0), set_task(sets, 0, obstacle_margin=0.1)
+    angles = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    ring = centre + (radius + 0.05) * np.stack([np.cos(angles), np.sin(angles)], -1)  # 5 cm from the obstacle
+    deep = [p for p in ring if float(sets.distance_to_boundary(0, jnp.asarray(p, jnp.float32))) > 0.3]
+    assert deep, "no point of the ring lies well inside M^ext_0"
+
+    def step(task, p):
+        state = E.EnvState(position=jnp.asarray(p, jnp.float32), heading=jnp.float32(0.0), step=jnp.int32(0))
+        _, r, _, _, info = task.transition(state, jnp.zeros(2))  # u = 0: the vehicle stays put
+        return float(r), bool(info["collision"])
+
+    for p in deep[:4]:
+        position = jnp.asarray(p, jnp.float32)
+        errors = E.error_vector(plain.params.setpoint, position, jnp.float32(0.0))
+        grown = set_clearance(sets, 0, position, inflated(layout, 0.1))
+        assert float(grown) == pytest.approx(0.05 - 0.1, abs=1e-5)  # inside the grown obstacle
+        (r_plain, hit_plain), (r_priced, hit_priced) = step(plain, p), step(priced, p)
+        assert r_priced == pytest.approx(float(E.reward_terms(errors, grown)), rel=1e-6)
+        assert r_priced < r_plain and not hit_plain and not hit_priced  # priced, not touched
+    for p in ring[::8]:  # 1.5 from the obstacle: d >= 1 (no barrier) or the set's boundary, with m or without
+        far = centre + (p - centre) * (radius + 1.5) / (radius + 0.05)
+        assert step(plain, far) == step(priced, far)
+    assert step(set_task(sets, 0, obstacle_margin=0.0), deep[0]) == step(plain, deep[0])
+    with pytest.raises(ValueError, match="obstacle_margin"):
+        set_task(sets, 0, obstacle_margin=-0.1)

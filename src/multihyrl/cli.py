@@ -218,14 +218,16 @@ def cmd_train_hybrid(args) -> None:
         raise MultiHyRLError("train hybrid: --pursuit-fraction needs --set-barrier inside (docs/METHOD.md §12.5)")
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
                     set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction,
-                    far_start_heading=args.far_start_heading, pursuit=pursuit, world_barrier=args.world_barrier)
+                    far_start_heading=args.far_start_heading, pursuit=pursuit, world_barrier=args.world_barrier,
+                    obstacle_margin=args.obstacle_margin)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
                        "mode": args.mode, "critical_start_fraction": args.critical_start_fraction,
                        "set_barrier": args.set_barrier, "clutter": clutter.to_dict(),
                        "far_start_fraction": args.far_start_fraction, "far_start_heading": args.far_start_heading,
-                       "pursuit": pursuit.to_dict(), "world_barrier": args.world_barrier})
+                       "pursuit": pursuit.to_dict(), "world_barrier": args.world_barrier,
+                       "obstacle_margin": args.obstacle_margin})
 
 
 def cmd_train_adversary(args) -> None:
@@ -653,6 +655,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world-barrier", action="store_true",
                    help="the world's edge joins the barrier's boundaries, so that leaving the world costs what "
                         "leaving M^ext_q costs (default off: the paper's reward; docs/METHOD.md §12.6)")
+    p.add_argument("--obstacle-margin", type=NONNEGATIVE, default=0.0, metavar="M",
+                   help="the barrier sees obstacles M metres larger than they are, so that grazing one costs what "
+                        "touching it costs; collisions keep the true radii (default 0: the paper's reward; "
+                        "docs/METHOD.md §12.7)")
     p.add_argument("--set-barrier", choices=["inside", "outside"], default="inside",
                    help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
                         "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import platform
 import shutil
@@ -56,19 +57,23 @@ class FineTune:
     """One more `train hybrid` run of pi_q from the previous run's final weights, with its own episode
     distribution (beyond the paper): p* moving in a fraction of the episodes (`pursuit`, docs/METHOD.md
     §12.5) and far starts (`far_start_fraction`, `far_start_heading`, §12.4); the pi stage's PPO
-    settings, `steps` env steps, PPO seed = the stage's seed + `seed_offset`."""
+    settings, `steps` env steps, PPO seed = the stage's seed + `seed_offset`; `obstacle_margin` grows the
+    obstacles the barrier sees (§12.7)."""
 
     steps: int
     seed_offset: int
     pursuit: Pursuit = field(default_factory=Pursuit)
     far_start_fraction: float = 0.0
     far_start_heading: str = "towards"  # `hybrid.policies.FAR_START_HEADINGS`
+    obstacle_margin: float = 0.0  # metres the barrier adds to every obstacle (§12.7; 0: the paper's reward)
 
     def __post_init__(self):
         if self.steps < 1:
             raise ValueError(f"a fine-tune needs steps >= 1, got {self.steps}")
         if self.far_start_heading not in FAR_START_HEADINGS:
             raise ValueError(f"far_start_heading must be one of {FAR_START_HEADINGS}, got {self.far_start_heading!r}")
+        if not (math.isfinite(self.obstacle_margin) and self.obstacle_margin >= 0.0):
+            raise ValueError(f"a fine-tune's obstacle_margin must be a finite number >= 0, got {self.obstacle_margin}")
 
 
 @dataclass(frozen=True)
@@ -369,12 +374,14 @@ def _fine_tune(ctx: Context, q: int, training: HybridTraining, tune: FineTune, c
     task = set_task(sets, q, cfg.env, layout=ctx.canonical, set_barrier=training.set_barrier,
                     critical_start_fraction=training.critical_start_fraction,
                     clutter=training.clutter, far_start_fraction=tune.far_start_fraction,
-                    far_start_heading=tune.far_start_heading, pursuit=tune.pursuit)
+                    far_start_heading=tune.far_start_heading, pursuit=tune.pursuit,
+                    obstacle_margin=tune.obstacle_margin)
     _train(ctx, f"pi{q}", cfg.replace(total_steps=tune.steps), seed + tune.seed_offset, here=here, task=task,
            init_from=init_params, extra_meta={**meta, "init_from": str(previous / "agent.npz"),
                                               "init_sha256": init_sha256, "far_start_fraction": tune.far_start_fraction,
                                               "far_start_heading": tune.far_start_heading,
-                                              "pursuit": tune.pursuit.to_dict()})
+                                              "pursuit": tune.pursuit.to_dict(),
+                                              "obstacle_margin": tune.obstacle_margin})
 
 
 def final_pi(ctx: Context, q: int, seed: int) -> Path:

@@ -60,6 +60,11 @@ def world_clearance(position, env: EnvConfig = PAPER):
     return env.world_bound - jnp.max(jnp.abs(position), axis=-1)
 
 
+def inflated(layout: Layout, margin: float) -> Layout:
+    """`layout` with every radius grown by `margin` (the barrier of `set_task(obstacle_margin=...)`)."""
+    return dataclasses.replace(layout, radii=jnp.asarray(layout.radii, jnp.float32) + margin)
+
+
 SET_BARRIERS = ("inside", "outside")
 """`inside`: Sec. 4.4's barrier on the set's boundary from inside; `outside`: the authors' release."""
 
@@ -264,7 +269,7 @@ def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
              critical_start_fraction: float = 0.0, set_barrier: str = "inside",
              clutter: Clutter = Clutter(), far_start_fraction: float = 0.0, far_start_heading: str = "towards",
-             pursuit: Pursuit = Pursuit(), world_barrier: bool = False) -> Task:
+             pursuit: Pursuit = Pursuit(), world_barrier: bool = False, obstacle_margin: float = 0.0) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
     Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
@@ -285,7 +290,13 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     With `world_barrier`, the clearance d is also at most the distance to the world's edge
     (`world_clearance`), so that leaving the world costs what leaving the set costs (a project
     option, docs/METHOD.md §12.6; the paper's reward has no such term).
+    With `obstacle_margin` m > 0, the barrier sees every obstacle's clearance less m, as if the
+    obstacles were m larger (`inflated`), so that grazing an obstacle costs what touching one
+    costs; "left" / collision and everything else keep the true clearance (a project option,
+    docs/METHOD.md §12.7; the paper's reward is m = 0).
     """
+    if not (math.isfinite(obstacle_margin) and obstacle_margin >= 0.0):
+        raise ValueError(f"obstacle_margin must be a finite number >= 0, got {obstacle_margin}")
     for name, fraction in (("critical_start_fraction", critical_start_fraction),
                            ("far_start_fraction", far_start_fraction)):
         if not 0.0 <= fraction <= 1.0:
@@ -356,19 +367,26 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
         nxt, _, terminated, truncated, info = E.transition(state, action, here, env)
         errors = E.error_vector(here.setpoint, nxt.position, nxt.heading)
         t = nxt.step * env.dt
-        if moving:
-            clearance = moving_set_clearance(sets, q, nxt.position, here.layout, obstacle, here.setpoint, t)
-        elif set_barrier == "inside":
-            clearance = set_clearance(sets, q, nxt.position, here.layout, t)
-        else:
-            clearance, inside = outside_clearance(sets, q, nxt.position, here.layout, outside_grid, t)
-        if world_barrier:  # the world's edge bounds d like the obstacle's and the set's boundaries
-            clearance = jnp.minimum(clearance, jnp.maximum(world_clearance(nxt.position, env), 0.0))
+
+        def clearance_in(layout):
+            """d for the barrier with the obstacles of `layout`, and whether p is inside M^ext_q."""
+            if moving:
+                d, inside = moving_set_clearance(sets, q, nxt.position, layout, obstacle, here.setpoint, t), None
+            elif set_barrier == "inside":
+                d, inside = set_clearance(sets, q, nxt.position, layout, t), None
+            else:
+                d, inside = outside_clearance(sets, q, nxt.position, layout, outside_grid, t)
+            if world_barrier:  # the world's edge bounds d like the obstacle's and the set's boundaries
+                d = jnp.minimum(d, jnp.maximum(world_clearance(nxt.position, env), 0.0))
+            return d, inside
+
+        clearance, inside = clearance_in(here.layout)
+        barrier_clearance = clearance_in(inflated(here.layout, obstacle_margin))[0] if obstacle_margin else clearance
         if set_barrier == "outside":
             left = ~inside | (world_clearance(nxt.position, env) <= 0) if world_barrier else ~inside
-            reward = E.reward_terms(errors, clearance, env) - env.dt * (~inside)
+            reward = E.reward_terms(errors, barrier_clearance, env) - env.dt * (~inside)
         else:
-            reward, left = E.reward_terms(errors, clearance, env), clearance <= 0
+            reward, left = E.reward_terms(errors, barrier_clearance, env), clearance <= 0
         if moving:
             nxt = PursuitState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners,
                                drift=state.drift)
