@@ -236,10 +236,15 @@ def test_an_agent_whose_declared_architecture_disagrees_is_refused(tmp_path):
         load_agent(_edited_agent(tmp_path, edit))
 
 
-def test_training_says_what_will_run(capsys, tmp_path):
+def test_training_says_what_will_run(capsys, tmp_path, monkeypatch):
+    """The line printed before a training starts (the training itself is tests/test_ppo.py's)."""
+    import multihyrl.learning.train as T
+
+    ran = []
+    monkeypatch.setattr(T, "run_training", lambda cfg, seed, out, **kw: ran.append(cfg) or f"{out}/agent.npz")
     code, err = run(capsys, "train", "normal", "--set", "n_envs=2", "--set", "n_steps=64", "--set", "n_epochs=1",
                     "--steps", "100", "--out", str(tmp_path / "run"), "--no-progress")
-    assert code == 0
+    assert code == 0 and [c.n_updates for c in ran] == [1]
     assert "training 1 PPO update(s) of 2 x 64 = 128 env steps (total_steps = 100 rounded up" in err
 
 

@@ -216,7 +216,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
             "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
             "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25", "--far-start-heading", "away",
-            "--pursuit-fraction", "0.5", "--world-barrier"]
+            "--pursuit-fraction", "0.5", "--world-barrier", "--obstacle-margin", "0.1"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
     # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
@@ -230,15 +230,16 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     shipped = json.loads((ROOT / "sets" / "sets.json").read_text())
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
     assert info["init_from"] == "normal" and info["steps"] == 512 and info["far_start_fraction"] == 0.25
-    assert info["far_start_heading"] == "away" and info["world_barrier"] is True
+    assert info["far_start_heading"] == "away" and info["world_barrier"] is True and info["obstacle_margin"] == 0.1
     assert info["pursuit"] == {"fraction": 0.5, "max_speed": 0.8, "world_margin": 1.0, "path_checks": 11}
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
-        main(args[:-1] + ["1.5"])
+        main(args + ["--pursuit-fraction", "1.5"])
     assert exc.value.code == 2
 
 
-def test_train_hybrid_from_scratch(tmp_path):
-    """`--init none`: a fresh orthogonal init from --seed, recorded as such; not the normal agent."""
+def test_train_hybrid_from_scratch_among_partners(tmp_path, capsys):
+    """`--init none`: a fresh orthogonal init from --seed, recorded as such; not the normal agent.
+    `--clutter 2` is recorded; a layout other than the canonical one is refused."""
     import json
 
     from multihyrl.artifacts import agent_path
@@ -246,14 +247,18 @@ def test_train_hybrid_from_scratch(tmp_path):
     from multihyrl.learning.checkpoint import load_agent
 
     out = tmp_path / "pi0"
-    assert main(["train", "hybrid", "--mode", "0", "--init", "none", "--seed", "3", "--steps", "128", "--out", str(out),
-                 "--set", "n_envs=1", "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress"]) == 0
+    base = ["train", "hybrid", "--mode", "0", "--init", "none", "--seed", "3", "--steps", "128", "--set", "n_envs=1",
+            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress"]
+    assert main(base + ["--out", str(out), "--clutter", "2"]) == 0
     info = json.loads((out / "agent.json").read_text())
-    assert info["init_from"] == "none" and info["init_sha256"] is None
+    assert info["init_from"] == "none" and info["init_sha256"] is None and info["clutter"]["max_partners"] == 2
     ours, _ = load_agent(out / "agent.npz")
     normal, _ = load_agent(agent_path("normal"))
     a, b = (np.ravel(x["mlp_extractor.policy_net.0.weight"]) for x in (ours, normal))
     assert abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)) < 0.2  # unrelated to the normal agent
+    capsys.readouterr()
+    assert main(base + ["--out", str(tmp_path / "no"), "--set", "layout=paper-8"]) != 0
+    assert "canonical setting" in capsys.readouterr().err and not (tmp_path / "no").exists()
 
 
 def test_clutter_partners_satisfy_o2_and_o3(sets):
@@ -306,21 +311,6 @@ def test_clutter_partners_are_seen_and_touched(sets):
     for _ in range(8):  # 0.4 m straight ahead into the partner (its boundary is 0.3 m away)
         nxt, _, _, _, info = jax.vmap(task.transition)(nxt, jnp.array([[1.0, 0.0]]))
     assert bool(info["collision"][0])
-
-
-def test_train_hybrid_with_clutter_records_it_and_refuses_a_layout(tmp_path, capsys):
-    import json
-
-    from multihyrl.cli import main
-
-    out = tmp_path / "pi0"
-    base = ["train", "hybrid", "--mode", "0", "--steps", "128", "--out", str(out), "--set", "n_envs=1",
-            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress"]
-    assert main(base + ["--clutter", "2"]) == 0
-    info = json.loads((out / "agent.json").read_text())
-    assert info["clutter"]["max_partners"] == 2
-    assert main(base + ["--out", str(tmp_path / "no"), "--set", "layout=paper-8"]) != 0
-    assert "canonical setting" in capsys.readouterr().err and not (tmp_path / "no").exists()
 
 
 def test_the_obstacle_margin_prices_obstacles_as_if_they_were_larger(sets):

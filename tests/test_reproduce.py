@@ -21,10 +21,34 @@ def _quiet(_msg):
     pass
 
 
+CURVE_PLOTS = {"calls": 0, "inside": 0, "most": 0}
+"""The fixture's curve plots: how many, and the most drawn at once (`plots.FIGURE_LOCK`)."""
+
+
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
+    """The whole chain at `--quick` budgets, once per module; its trainings' curve plots are counted
+    (each held 50 ms longer, so that two drawn at once would overlap) for the thread-safety test."""
+    import threading
+
+    import multihyrl.learning.train as T
+
+    real, guard = T.plot_curve, threading.Lock()
+
+    def counted_plot(rows, out, title):
+        with guard:
+            CURVE_PLOTS["calls"] += 1
+            CURVE_PLOTS["inside"] += 1
+            CURVE_PLOTS["most"] = max(CURVE_PLOTS["most"], CURVE_PLOTS["inside"])
+        time.sleep(0.05)
+        real(rows, out, title)
+        with guard:
+            CURVE_PLOTS["inside"] -= 1
+
     out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(T, "plot_curve", counted_plot)
+        assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     return out
 
 
@@ -194,6 +218,19 @@ def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_onl
     for name in ("fig6", "fig9", "fig8", "random_layouts", "pi_curve", "robustness"):
         keys = {R.stage_key(stage[name], c, {}) for c in (R.QUICK, banded, capped)}
         assert len(keys) == 3, name
+
+def test_paper_ics_reach_the_paper_figures_keys_only_when_not_the_papers():
+    """`experiments.paper_ics`: the starts of fig3 / fig6 / fig9 (`--quick` uses a few circle starts); in
+    those stages' keys only when not "paper", so that the default run's keys stay what they were."""
+    stage = {s.name: s for s in R.STAGES}
+    papers = dataclasses.replace(R.QUICK, experiments=dataclasses.replace(R.QUICK.experiments, paper_ics="paper"))
+    assert R._starts_key(papers) == () and R._starts_key(R.QUICK) == ("circle:7:4",)
+    assert R.ReproduceConfig().experiments.paper_ics == "paper"
+    for name in ("fig3", "fig6", "fig9"):
+        assert R.stage_key(stage[name], R.QUICK, {}) != R.stage_key(stage[name], papers, {}), name
+    for name in ("fig8", "random_layouts", "robustness", "pi0"):
+        assert R.stage_key(stage[name], R.QUICK, {}) == R.stage_key(stage[name], papers, {}), name
+
 
 def test_pi_seeds_and_the_selection_rule(tmp_path):
     cfg = dataclasses.replace(R.QUICK, seed=5, pi_seeds=3)
@@ -375,31 +412,12 @@ def test_a_raised_budget_continues_the_training_and_a_lowered_one_starts_over(qu
     assert again["ran"] and "continued_from_update" not in again and sha(out) == sha3
 
 
-def test_trainings_side_by_side_never_draw_their_curves_at_once(quick, tmp_path, monkeypatch):
-    """matplotlib is not thread-safe: the two trainings' curve plots take turns (plots.FIGURE_LOCK)."""
-    import shutil
-    import threading
-
-    import multihyrl.learning.train as T
-
-    copy = tmp_path / "plots"
-    shutil.copytree(quick, copy)
-    for q in ("pi0", "pi1"):
-        shutil.rmtree(copy / q)
-    inside, most, guard = [0], [0], threading.Lock()
-
-    def slow_plot(rows, out, title):
-        with guard:
-            inside[0] += 1
-            most[0] = max(most[0], inside[0])
-        time.sleep(0.05)
-        with guard:
-            inside[0] -= 1
-
-    monkeypatch.setattr(T, "plot_curve", slow_plot)
-    result = R.reproduce(copy, R.QUICK, until="pi1", progress=False, log=_quiet)
-    assert _ran(result) == ["pi0", "pi1"] and result["stages"]["pi0"]["side_by_side"] == ["pi1"]
-    assert most[0] == 1
+def test_trainings_side_by_side_never_draw_their_curves_at_once(quick):
+    """matplotlib is not thread-safe: the fixture's two trainings, run side by side, drew their curves
+    in turn (plots.FIGURE_LOCK)."""
+    assert json.loads((quick / "pi0" / "stage.json").read_text())["side_by_side"] == ["pi1"]
+    assert CURVE_PLOTS["calls"] >= 4 and CURVE_PLOTS["inside"] == 0  # normal's, then pi0's and pi1's
+    assert CURVE_PLOTS["most"] == 1
 
 
 def test_a_failed_training_side_by_side_is_logged_at_once_and_raised_after_the_others(tmp_path):

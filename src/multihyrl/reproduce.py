@@ -119,6 +119,7 @@ class ExperimentsConfig:
     pipeline's MultiHyRL (only meaningful with the paper's environment)."""
 
     fig3: bool = True
+    paper_ics: str = "paper"  # starts of fig3 / fig6 / fig9: "paper" (each layout's own) or an --ics spec
     fig6_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     fig9: bool = True
     fig8_runs: int = 200
@@ -170,7 +171,7 @@ QUICK = ReproduceConfig(
     partition=PartitionConfig(grid=80, dilation_angles=24, cache_resolution=0.05),
     pi0=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1), pi1=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1),
     experiments=ExperimentsConfig(
-        fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
+        paper_ics="circle:7:4", fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
         random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
         pi_curve=RandomLayoutsConfig(n_layouts=1, first_seed=6001, ics="circle:7:2"),
         robustness_attacks=("square",), robustness_budgets=((0.2, 0.0),), robustness_ics="circle:7:4", compare=()))
@@ -452,7 +453,8 @@ def _grid(ctx: Context, stage: str, agents: list[str], layout_names: list[str], 
 
 def run_fig3(ctx: Context) -> None:
     """Fig. 3: the normal agent on paper-4 without noise and with eps_p = 0.2."""
-    _grid(ctx, "fig3", [ctx.agent("normal")], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], ctx.cfg.seed, "fig3")
+    _grid(ctx, "fig3", [ctx.agent("normal")], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], ctx.cfg.seed, "fig3",
+          ics=ctx.cfg.experiments.paper_ics)
 
 
 def run_fig6(ctx: Context) -> None:
@@ -462,7 +464,8 @@ def run_fig6(ctx: Context) -> None:
 
     for seed in ctx.cfg.experiments.fig6_seeds:
         _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *_compare_of(ctx.cfg)], ["paper-8", "paper-10"],
-              PAPER_NOISE, seed, f"fig6-seed{seed}", record=seed == ctx.cfg.experiments.fig6_seeds[0])
+              PAPER_NOISE, seed, f"fig6-seed{seed}", ics=ctx.cfg.experiments.paper_ics,
+              record=seed == ctx.cfg.experiments.fig6_seeds[0])
 
 
 def run_fig9(ctx: Context) -> None:
@@ -470,7 +473,7 @@ def run_fig9(ctx: Context) -> None:
     from .sim import PAPER_NOISE
 
     _grid(ctx, "fig9", [ctx.agent("normal"), ctx.agent("hybrid")], ["radii-varied"], PAPER_NOISE, ctx.cfg.seed,
-          "fig9")
+          "fig9", ics=ctx.cfg.experiments.paper_ics)
 
 
 def run_fig8(ctx: Context) -> None:
@@ -571,12 +574,14 @@ STAGES: tuple[Stage, ...] = (
           _run_pi.__doc__, trains=True, budget=lambda c: c.pi1.ppo.n_updates),
     Stage("select", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.pi_seeds, c.selection, _supervisor_key(c)), run_select, run_select.__doc__),
-    Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3), run_fig3, run_fig3.__doc__),
+    Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3, *_starts_key(c)), run_fig3,
+          run_fig3.__doc__),
     Stage("fig6", ("normal", "partition", "pi0", "pi1", "select"),
-          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), _supervisor_key(c)), run_fig6,
+          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), _supervisor_key(c), *_starts_key(c)), run_fig6,
           run_fig6.__doc__),
     Stage("fig9", ("normal", "partition", "pi0", "pi1", "select"),
-          lambda c: (c.seed, c.env, c.experiments.fig9, _supervisor_key(c)), run_fig9, run_fig9.__doc__),
+          lambda c: (c.seed, c.env, c.experiments.fig9, _supervisor_key(c), *_starts_key(c)), run_fig9,
+          run_fig9.__doc__),
     Stage("fig8", ("normal", "partition", "pi0", "pi1", "select"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
                                                           c.experiments.fig8_gif_fps, _supervisor_key(c)),
           run_fig8, run_fig8.__doc__),
@@ -595,6 +600,12 @@ STAGES: tuple[Stage, ...] = (
           run_robustness, run_robustness.__doc__),
 )
 STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def _starts_key(cfg: ReproduceConfig) -> tuple[str, ...]:
+    """`paper_ics` in the keys of fig3 / fig6 / fig9 only when it is not the paper's starts, so that
+    runs made before the field existed stay cached."""
+    return () if cfg.experiments.paper_ics == "paper" else (cfg.experiments.paper_ics,)
 
 
 def _training_key(training: HybridTraining) -> dict:
