@@ -2,8 +2,9 @@
 shared by the xdist workers and the subprocesses tests start (inherited through the environment),
 and removed at the end (a `JAX_COMPILATION_CACHE_DIR` already set is used as it is). Tests neither
 touch the CLI's cache folder nor depend on what an earlier run left; within one run a program
-compiled once (e.g. the PPO update that a resume test runs again in a subprocess) is loaded, not
-compiled again. A cached program is the same XLA executable, so results do not change."""
+compiled once (e.g. the PPO update that a resume test runs again in a subprocess, or the small
+programs of a training's op-by-op set-up) is loaded, not compiled again. A cached program is the
+same XLA executable, so results do not change."""
 
 import atexit
 import os
@@ -14,7 +15,9 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the first process of the ru
     _cache = tempfile.mkdtemp(prefix="multihyrl-tests-jax-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache  # the CLI defers to it (`cli.compilation_cache_dir`)
     atexit.register(shutil.rmtree, _cache, True)
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+# every program, as the CLI keeps them (`cli.CACHE_MIN_COMPILE_SECONDS`): a training's op-by-op set-up alone
+# compiles ~140 small programs (~8 s), which each later training process then loads in milliseconds
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 import jax  # noqa: E402
 

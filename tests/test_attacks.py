@@ -172,19 +172,19 @@ def test_band_rule_stops_lambda_chatter_under_the_switch_attack():
 
 
 def test_a_small_robustness_grid_end_to_end(tmp_path):
-    """Two agents, a fixed, a search and a learned attack, two budgets: rows, worst, certificate, figure."""
+    """A MultiHyRL agent under a fixed, a search and a learned attack, two budgets: rows, worst, certificate,
+    figure (the normal agent under every kind: `test_shared_simulations_give_each_attack_its_own_outcomes`)."""
     import json
 
     from conftest import assert_figure
     from multihyrl import robustness as R
 
-    cfg = R.RobustnessConfig(agents=("normal", "hybrid:band=0.85"), attacks=("square", "switch",
-                                                                           "learned:adversary-normal"),
+    cfg = R.RobustnessConfig(agents=("hybrid:band=0.85",), attacks=("square", "switch", "learned:adversary-normal"),
                              layouts=("paper-4",), ics="circle:7:2", budgets_override=((0.0, 0.0), (0.2, 0.0)))
     result = R.run(tmp_path, cfg, progress=False)
     doc = json.loads((tmp_path / "robustness.json").read_text())
     learned = [r for r in doc["rows"] if r["attack"] == "learned:adversary-normal"]
-    assert [(r["agent"], r["eps_p"]) for r in learned] == [("normal", 0.2), ("hybrid:band=0.85", 0.2)]
+    assert [(r["agent"], r["eps_p"]) for r in learned] == [("hybrid:band=0.85", 0.2)]
     for agent in cfg.agents:
         for eps in (0.0, 0.2):
             rows = {r["attack"]: r for r in doc["rows"] if r["agent"] == agent and r["eps_p"] == eps}

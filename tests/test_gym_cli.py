@@ -64,3 +64,22 @@ def test_compilation_cache_dir_resolution(tmp_path):
         assert compilation_cache_dir({"MULTIHYRL_COMPILATION_CACHE": off}) is None
     # a JAX_COMPILATION_CACHE_DIR the user set is JAX's own business: the CLI leaves it alone
     assert compilation_cache_dir({"JAX_COMPILATION_CACHE_DIR": str(tmp_path)}) is None
+
+
+def test_the_clis_cache_keeps_every_program(tmp_path, monkeypatch):
+    """`cli._enable_compilation_cache` keeps programs however fast they compiled (a training's ~140
+    op-by-op set-up programs), in the folder `compilation_cache_dir` names."""
+    import jax
+
+    from multihyrl import cli
+
+    before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("MULTIHYRL_COMPILATION_CACHE", str(tmp_path / "cache"))
+    try:
+        cli._enable_compilation_cache()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "cache")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == cli.CACHE_MIN_COMPILE_SECONDS == 0.0
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])

@@ -206,6 +206,13 @@ def test_the_outside_set_barrier_is_the_authors_reward(sets):
         set_task(sets, 0, set_barrier="nope")
 
 
+TINY_HYBRID_RUN = ["train", "hybrid", "--mode", "1", "--steps", "512", "--set", "n_envs=2", "--set", "n_steps=128",
+                   "--set", "n_epochs=1", "--no-progress", "--critical-start-fraction", "0.5", "--far-start-fraction",
+                   "0.25", "--far-start-heading", "away", "--pursuit-fraction", "0.5", "--world-barrier",
+                   "--obstacle-margin", "0.1", "--clutter", "2"]
+"""Every option of `train hybrid` at once, 2 tiny updates: the two CLI tests below share its compiled update."""
+
+
 def test_train_hybrid_cli_records_its_inputs(tmp_path):
     """A tiny `multihyrl train hybrid` run: starts from the normal agent, records the sets' hash."""
     import json
@@ -213,10 +220,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     from multihyrl.cli import main
 
     out = tmp_path / "pi1"
-    args = ["train", "hybrid", "--mode", "1", "--steps", "512", "--out", str(out), "--set", "n_envs=2",
-            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress", "--snapshot-every", "1",
-            "--critical-start-fraction", "0.5", "--far-start-fraction", "0.25", "--far-start-heading", "away",
-            "--pursuit-fraction", "0.5", "--world-barrier", "--obstacle-margin", "0.1"]
+    args = [*TINY_HYBRID_RUN, "--out", str(out), "--snapshot-every", "1"]
     assert main(args) == 0
     info = json.loads((out / "agent.json").read_text())
     # --snapshot-every 1: the agent after each of the two updates; the last one is the final agent
@@ -231,33 +235,32 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     assert info["mode"] == 1 and info["sets_sha256"] == shipped["sha256"] and info["critical_start_fraction"] == 0.5
     assert info["init_from"] == "normal" and info["steps"] == 512 and info["far_start_fraction"] == 0.25
     assert info["far_start_heading"] == "away" and info["world_barrier"] is True and info["obstacle_margin"] == 0.1
+    assert info["clutter"]["max_partners"] == 2
     assert info["pursuit"] == {"fraction": 0.5, "max_speed": 0.8, "world_margin": 1.0, "path_checks": 11}
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args + ["--pursuit-fraction", "1.5"])
     assert exc.value.code == 2
 
 
-def test_train_hybrid_from_scratch_among_partners(tmp_path, capsys):
-    """`--init none`: a fresh orthogonal init from --seed, recorded as such; not the normal agent.
-    `--clutter 2` is recorded; a layout other than the canonical one is refused."""
+def test_train_hybrid_from_scratch(tmp_path, capsys):
+    """`--init none`: a fresh orthogonal init from --seed, recorded as such; not the normal agent. A layout
+    other than the canonical one is refused."""
     import json
 
     from multihyrl.artifacts import agent_path
     from multihyrl.cli import main
     from multihyrl.learning.checkpoint import load_agent
 
-    out = tmp_path / "pi0"
-    base = ["train", "hybrid", "--mode", "0", "--init", "none", "--seed", "3", "--steps", "128", "--set", "n_envs=1",
-            "--set", "n_steps=128", "--set", "n_epochs=1", "--no-progress"]
-    assert main(base + ["--out", str(out), "--clutter", "2"]) == 0
+    out = tmp_path / "pi1"
+    assert main([*TINY_HYBRID_RUN, "--init", "none", "--seed", "3", "--out", str(out)]) == 0
     info = json.loads((out / "agent.json").read_text())
-    assert info["init_from"] == "none" and info["init_sha256"] is None and info["clutter"]["max_partners"] == 2
+    assert info["init_from"] == "none" and info["init_sha256"] is None and info["seed"] == 3
     ours, _ = load_agent(out / "agent.npz")
     normal, _ = load_agent(agent_path("normal"))
     a, b = (np.ravel(x["mlp_extractor.policy_net.0.weight"]) for x in (ours, normal))
     assert abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)) < 0.2  # unrelated to the normal agent
     capsys.readouterr()
-    assert main(base + ["--out", str(tmp_path / "no"), "--set", "layout=paper-8"]) != 0
+    assert main([*TINY_HYBRID_RUN, "--out", str(tmp_path / "no"), "--set", "layout=paper-8"]) != 0
     assert "canonical setting" in capsys.readouterr().err and not (tmp_path / "no").exists()
 
 

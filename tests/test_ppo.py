@@ -117,17 +117,18 @@ def test_make_train_is_deterministic_and_jittable():
 def test_train_cli_resume_is_bit_exact(tmp_path):
     from multihyrl.cli import main
 
-    small = ["--set", "n_envs=4", "--set", "n_steps=64", "--set", "n_epochs=1", "--no-progress",
+    # the PPO settings of tests/test_stop_resume.py's runs: one compiled update for both modules
+    small = ["--set", "n_envs=2", "--set", "n_steps=64", "--set", "n_epochs=1", "--no-progress",
              "--checkpoint-every", "1"]
     straight, split = tmp_path / "straight", tmp_path / "split"
-    assert main(["train", "normal", "--steps", "1024", "--out", str(straight), *small]) == 0
-    assert main(["train", "normal", "--steps", "512", "--out", str(split), *small]) == 0
-    assert main(["train", "normal", "--steps", "1024", "--out", str(split), *small]) == 2  # exists: needs --resume
-    assert main(["train", "normal", "--steps", "1024", "--out", str(split), "--seed", "5", "--resume", *small]) == 2
-    assert main(["train", "normal", "--steps", "1024", "--out", str(split), "--resume", *small]) == 0
+    assert main(["train", "normal", "--steps", "512", "--out", str(straight), *small]) == 0
+    assert main(["train", "normal", "--steps", "256", "--out", str(split), *small]) == 0
+    assert main(["train", "normal", "--steps", "512", "--out", str(split), *small]) == 2  # exists: needs --resume
+    assert main(["train", "normal", "--steps", "512", "--out", str(split), "--seed", "5", "--resume", *small]) == 2
+    assert main(["train", "normal", "--steps", "512", "--out", str(split), "--resume", *small]) == 0
     a, _ = load_agent(straight / "agent.npz")
     b, info = load_agent(split / "agent.npz")
-    assert info["steps"] == 1024
+    assert info["steps"] == 512
     for k in a:
         np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
     assert (split / "curve.png").exists() and len((split / "curve.csv").read_text().splitlines()) == 5

@@ -26,7 +26,9 @@ def compilation_cache_dir(environ) -> str | None:
     `MULTIHYRL_COMPILATION_CACHE` names the folder (`off` disables it); a `JAX_COMPILATION_CACHE_DIR`
     the user set already wins (JAX reads it itself); the default is `$XDG_CACHE_HOME/multihyrl/jax`
     (`~/.cache/multihyrl/jax`). A cached program is the same XLA executable, so results do not change;
-    a rerun skips the compilation (about 12 of the 30 s of `experiment fig6`, docs/RESULTS.md).
+    a rerun skips the compilation (about 12 of the 30 s of `experiment fig6`, docs/RESULTS.md). Every
+    program is kept, however fast it compiled (`CACHE_MIN_COMPILE_SECONDS`): the ~140 small ones that a
+    training's set-up runs op by op take ~8 s to compile and a few milliseconds to load.
     """
     choice = environ.get(CACHE_ENV, "").strip()
     if choice.lower() in ("off", "0", "none", "false") or environ.get("JAX_COMPILATION_CACHE_DIR"):
@@ -37,12 +39,17 @@ def compilation_cache_dir(environ) -> str | None:
     return str(Path(base) / "multihyrl" / "jax")
 
 
+CACHE_MIN_COMPILE_SECONDS = 0.0
+"""The CLI's cache keeps programs that compiled in at least this long (JAX's default is 1 s)."""
+
+
 def _enable_compilation_cache() -> None:
     path = compilation_cache_dir(os.environ)
     if path is not None:
         import jax
 
         jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
 
 
 def _command_line() -> str:
