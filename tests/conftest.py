@@ -50,11 +50,13 @@ def _free_compiled_code():
     jax.clear_caches()
 
 
-LONGEST_MODULES = ("test_reproduce.py",)
-"""Modules scheduled first: `--dist loadfile` hands modules to the two workers in collection order,
-and the longest one (the end-to-end `reproduce --quick`, about 4-5 minutes) started last would run
-alone at the end while the other worker idles."""
+LONGEST_MODULES = ("test_reproduce.py", "test_attacks.py", "test_policies.py", "test_ppo.py", "test_cli_pipeline.py",
+                   "test_stop_resume.py", "test_supervisor.py", "test_appendix_c.py")
+"""Modules scheduled first, longest first (`pytest --durations`, 2026-12-20: 313, 150, 137, 89, 87, 60, 53, 45 s):
+`--dist loadfile` hands modules to the two workers in collection order, and a long one started last would run
+alone at the end while the other worker idles (the end-to-end `reproduce --quick` module did, before)."""
 
 
 def pytest_collection_modifyitems(items):
-    items.sort(key=lambda item: item.path.name not in LONGEST_MODULES)  # stable: the rest keeps its order
+    rank = {name: i for i, name in enumerate(LONGEST_MODULES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(LONGEST_MODULES)))  # stable: the rest keeps its order
