@@ -416,7 +416,7 @@ def test_trainings_side_by_side_never_draw_their_curves_at_once(quick):
     """matplotlib is not thread-safe: the fixture's two trainings, run side by side, drew their curves
     in turn (plots.FIGURE_LOCK)."""
     assert json.loads((quick / "pi0" / "stage.json").read_text())["side_by_side"] == ["pi1"]
-    assert CURVE_PLOTS["calls"] >= 4 and CURVE_PLOTS["inside"] == 0  # normal's, then pi0's and pi1's
+    assert CURVE_PLOTS["calls"] >= 3 and CURVE_PLOTS["inside"] == 0  # normal's, then pi0's and pi1's
     assert CURVE_PLOTS["most"] == 1
 
 

@@ -165,6 +165,22 @@ def test_interrupts_leave_the_checkpoint_and_the_curve_in_agreement(tmp_path, mo
         list(range(1, _checkpoint_update(out) + 1))
 
 
+def test_the_curve_plot_is_redrawn_at_most_every_curve_redraw_seconds_and_always_at_the_end(tmp_path, monkeypatch):
+    """Periodic checkpoints redraw curve.png only when the last drawing is `CURVE_REDRAW_SECONDS` old;
+    the run's last checkpoint always does (curve.csv and the checkpoint are written every time)."""
+    cfg = PPOConfig(total_steps=6 * 128, n_envs=2, n_steps=64, n_epochs=1, minibatch_size=64)
+    _compile_once(monkeypatch)
+    drawn = []
+    monkeypatch.setattr(train, "plot_curve", lambda rows, out, title: drawn.append(len(rows)))
+    run_training(cfg, 0, tmp_path / "slow", checkpoint_every=1, progress=False)  # 6 updates in seconds
+    assert drawn == [1, 6]  # the first checkpoint, then nothing until the end
+    drawn.clear()
+    monkeypatch.setattr(train, "CURVE_REDRAW_SECONDS", 0.0)
+    run_training(cfg, 0, tmp_path / "every", checkpoint_every=2, progress=False)
+    assert drawn == [2, 4, 6, 6]  # every checkpoint, and the end's
+    assert len(read_curve(tmp_path / "every" / "curve.csv")) == 6
+
+
 def test_run_checkpoint_killed_between_its_two_renames_is_completed_on_load(tmp_path):
     old = {"a": np.zeros(3, np.float32), "b": np.arange(2)}
     new = {"a": np.ones(3, np.float32), "b": np.arange(2) + 7}

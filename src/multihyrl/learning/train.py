@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import math
 import signal
 import threading
 import time
@@ -89,6 +90,11 @@ def read_curve(path: Path) -> list[dict]:
     with open(path) as f:
         return [{k: int(float(v)) if k in ("update", "steps") else float(v) for k, v in row.items()}
                 for row in csv.DictReader(f)]
+
+
+CURVE_REDRAW_SECONDS = 30.0
+"""A periodic checkpoint redraws curve.png only if the last drawing is this old (seconds); the last
+checkpoint of a run always does. A paper-budget update takes seconds, so its curves are current."""
 
 
 def plot_curve(rows: list[dict], out: Path, title: str) -> None:
@@ -213,14 +219,20 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False,
                 "updates": int(runner.update), trainer.config_key: run_meta["config"], "command": command,
                 **(extra_meta or {})}
 
-    def checkpoint() -> int:
-        """curve.csv then the run checkpoint, both for `runner`'s update; returns that update."""
+    drawn = [-math.inf]  # when curve.png was last drawn (perf_counter)
+
+    def checkpoint(last: bool = True) -> int:
+        """curve.csv then the run checkpoint, both for `runner`'s update; returns that update. curve.png
+        is redrawn at the run's last checkpoint (end, stop, error) and at a periodic one only when the
+        last drawing is `CURVE_REDRAW_SECONDS` old (a tiny run would spend most of its time plotting)."""
         done = int(runner.update)
         kept = [r for r in rows if r["update"] <= done]
         _write_curve(out / "curve.csv", kept, fields)
         save_run(ckpt, runner, **run_meta, update=done)
-        with FIGURE_LOCK:  # trainings side by side draw their curves from two threads
-            plot(kept, out / "curve.png", f"{name} (seed {seed})")
+        if last or time.perf_counter() - drawn[0] >= CURVE_REDRAW_SECONDS:
+            with FIGURE_LOCK:  # trainings side by side draw their curves from two threads
+                plot(kept, out / "curve.png", f"{name} (seed {seed})")
+            drawn[0] = time.perf_counter()
         return done
 
     bar = tqdm(total=n_updates * rollout, initial=start * rollout, unit="step",
@@ -252,7 +264,7 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False,
                                  snapshot_of=str(out))
                 saved = (u + 1) % checkpoint_every == 0
                 if saved:
-                    checkpoint()
+                    checkpoint(last=stop.signum is not None)
                 if stop.signum is not None and u + 1 < n_updates:
                     done = u + 1 if saved else checkpoint()
                     bar.close()
