@@ -444,17 +444,17 @@ def run_select(ctx: Context) -> None:
 
 
 def _grid(ctx: Context, stage: str, agents: list[str], layout_names: list[str], noise, seed: int, stem: str,
-          ics: str = "paper", record: bool = True) -> dict:
+          record: bool = True) -> dict:
+    """A paper figure's grid (Figs. 3, 6, 9) from the starts of `experiments.paper_ics`."""
     from .experiments import run_grid
 
-    return run_grid(agents, layout_names, noise, seed=seed, ics=ics, out=ctx.dir(stage), stem=stem,
-                    progress=ctx.progress, record=record, env=ctx.eval_env)
+    return run_grid(agents, layout_names, noise, seed=seed, ics=ctx.cfg.experiments.paper_ics, out=ctx.dir(stage),
+                    stem=stem, progress=ctx.progress, record=record, env=ctx.eval_env)
 
 
 def run_fig3(ctx: Context) -> None:
     """Fig. 3: the normal agent on paper-4 without noise and with eps_p = 0.2."""
-    _grid(ctx, "fig3", [ctx.agent("normal")], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], ctx.cfg.seed, "fig3",
-          ics=ctx.cfg.experiments.paper_ics)
+    _grid(ctx, "fig3", [ctx.agent("normal")], ["paper-4"], [(0.0, 0.0), (0.2, 0.0)], ctx.cfg.seed, "fig3")
 
 
 def run_fig6(ctx: Context) -> None:
@@ -464,8 +464,7 @@ def run_fig6(ctx: Context) -> None:
 
     for seed in ctx.cfg.experiments.fig6_seeds:
         _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *_compare_of(ctx.cfg)], ["paper-8", "paper-10"],
-              PAPER_NOISE, seed, f"fig6-seed{seed}", ics=ctx.cfg.experiments.paper_ics,
-              record=seed == ctx.cfg.experiments.fig6_seeds[0])
+              PAPER_NOISE, seed, f"fig6-seed{seed}", record=seed == ctx.cfg.experiments.fig6_seeds[0])
 
 
 def run_fig9(ctx: Context) -> None:
@@ -473,7 +472,7 @@ def run_fig9(ctx: Context) -> None:
     from .sim import PAPER_NOISE
 
     _grid(ctx, "fig9", [ctx.agent("normal"), ctx.agent("hybrid")], ["radii-varied"], PAPER_NOISE, ctx.cfg.seed,
-          "fig9", ics=ctx.cfg.experiments.paper_ics)
+          "fig9")
 
 
 def run_fig8(ctx: Context) -> None:
