@@ -1,5 +1,7 @@
 """Sec. 4.4 / docs/METHOD.md §12: the set-restricted task of pi_q (starts and the barrier's clearance)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,10 +13,12 @@ from multihyrl.artifacts import ROOT
 from multihyrl.hybrid.policies import (
     Clutter,
     Pursuit,
+    Sway,
     moving_set_clearance,
     set_clearance,
     set_task,
     setpoint_at,
+    swayed_centre,
     world_clearance,
 )
 
@@ -116,6 +120,77 @@ def test_pursuit_moves_the_setpoint_away_from_the_obstacle(sets):
         set_task(sets, 0, set_barrier="outside", pursuit=Pursuit(fraction=0.5))
 
 
+def test_sway_moves_the_focused_obstacle_across_the_line_to_the_setpoint(sets):
+    """A swaying obstacle (docs/METHOD.md §12.8): at its canonical place at t = 0, amplitudes in [0, A],
+    directions within pi/4 of the normal to the obstacle-p* line, paths (O3)-clear of p* and the partners,
+    speed at most A omega; collisions follow its current place."""
+    from multihyrl.config import PAPER
+
+    sway = Sway(fraction=1.0, max_amplitude=0.8)
+    task = set_task(sets, 0, clutter=Clutter(max_partners=3), sway=sway)
+    states = jax.jit(jax.vmap(task.initial_state))(jax.random.split(jax.random.PRNGKey(5), 800))
+    amplitude, phase, partners = (np.asarray(x) for x in (states.sway_amplitude, states.sway_phase, states.partners))
+    size = np.linalg.norm(amplitude, axis=1)
+    swaying = size > 0
+    assert size.max() <= 0.8 + 1e-6 and 0.5 < swaying.mean() < 0.95  # some paths are refused
+    # the obstacle is at (-2, 0), p* at the origin: across the line is +-y, so |a_y| >= |a_x| within pi/4
+    assert np.all(np.abs(amplitude[swaying, 1]) >= np.abs(amplitude[swaying, 0]) - 1e-6)
+    obstacle = jnp.array([-2.0, 0.0])
+    times = np.linspace(0.0, PAPER.horizon * PAPER.dt, 201)
+    path = np.asarray(jax.vmap(lambda a, f: swayed_centre(obstacle, a, f, jnp.asarray(times), sway))(
+        jnp.asarray(amplitude), jnp.asarray(phase)))  # (B, K, 2)
+    np.testing.assert_array_equal(path[:, 0], np.broadcast_to(np.asarray(obstacle), (800, 2)))
+    o3 = np.sqrt(2) * PAPER.w_bev / 2 + PAPER.obstacle_radius
+    assert np.all(np.linalg.norm(path[swaying], axis=-1) > o3 - 1e-3)  # p* (fixed here) stays (O3)-clear
+    gap = np.linalg.norm(path[:, :, None] - partners[:, None], axis=-1).min(axis=(1, 2))
+    assert np.all(gap[swaying] > o3 + PAPER.obstacle_radius - 1e-3)
+    speed = np.linalg.norm(np.diff(path, axis=1), axis=-1) / np.diff(times)
+    assert speed.max() <= 0.8 * sway.omega + 1e-3 and speed.max() > 0.5 * 0.8 * sway.omega
+    # a vehicle standing where the obstacle will be after the hold collides; at its old place it does not
+    j = int(np.argmax(size))
+    one = jax.tree_util.tree_map(lambda x: x[j], states)
+    k = int(np.argmax(np.linalg.norm(path[j] - np.asarray(obstacle), axis=-1)))
+    later = path[j, k]
+    assert np.linalg.norm(later - np.asarray(obstacle)) > 2 * PAPER.obstacle_radius
+    at = lambda p: dataclasses.replace(one, position=jnp.asarray(p, jnp.float32), step=jnp.int32(k - 1))  # noqa: E731
+    assert bool(task.transition(at(later), jnp.zeros(2))[4]["collision"])
+    assert not bool(task.transition(at(obstacle), jnp.zeros(2))[4]["collision"])
+    # mixing: a fraction 0.5 sways about half of what fraction 1 sways
+    half = set_task(sets, 1, clutter=Clutter(max_partners=3), sway=dataclasses.replace(sway, fraction=0.5))
+    amp_half = np.asarray(jax.jit(jax.vmap(half.initial_state))(jax.random.split(jax.random.PRNGKey(6), 800))
+                          .sway_amplitude)
+    assert 0.4 * swaying.mean() < (np.linalg.norm(amp_half, axis=1) > 0).mean() < 0.6 * swaying.mean()
+    with pytest.raises(ValueError):
+        Sway(fraction=1.5)
+    with pytest.raises(ValueError):
+        Sway(max_amplitude=-1.0)
+    with pytest.raises(ValueError):
+        set_task(sets, 0, set_barrier="outside", sway=Sway(fraction=0.5))
+
+
+def test_the_set_barrier_of_a_swayed_obstacle_is_the_canonical_one_turned_with_it(sets):
+    """h^trans (eqs. 27-30) is a rotation about p* here: an obstacle swayed to the canonical one turned
+    by alpha about p* gives, for a vehicle turned with it, the static task's reward."""
+    alpha, k = 0.4, 30
+    sway = Sway(fraction=1.0)
+    turn = lambda v: jnp.array([[np.cos(alpha), -np.sin(alpha)], [np.sin(alpha), np.cos(alpha)]],  # noqa: E731
+                               jnp.float32) @ jnp.asarray(v, jnp.float32)
+    obstacle = jnp.array([-2.0, 0.0])
+    s = float(jnp.sin(sway.omega * (k + 1) * 0.05))
+    amplitude = (turn(obstacle) - obstacle) / s  # with phase 0, c((k + 1) dt) is the turned obstacle
+    swaying, static = set_task(sets, 0, sway=sway), set_task(sets, 0)
+    for position, heading in (((-3.0, 0.6), 0.3), ((-2.0, 1.2), -0.2), ((-1.4, 0.3), 2.5)):
+        base = static.initial_state(jax.random.PRNGKey(0))
+        plain = dataclasses.replace(base, position=jnp.asarray(position, jnp.float32), heading=jnp.float32(heading),
+                                    step=jnp.int32(k))
+        moved = swaying.initial_state(jax.random.PRNGKey(0))
+        moved = dataclasses.replace(moved, position=turn(position), heading=jnp.float32(heading + alpha),
+                                    step=jnp.int32(k), sway_amplitude=amplitude, sway_phase=jnp.float32(0.0))
+        action = jnp.array([0.7, 0.3])
+        expected, got = static.transition(plain, action)[1], swaying.transition(moved, action)[1]
+        assert float(got) == pytest.approx(float(expected), rel=1e-4, abs=1e-6)
+
+
 def test_moving_set_clearance_is_the_set_about_the_current_setpoint(sets):
     """At the canonical p* it is `set_clearance`; with p* moved, it is the canonical clearance of the
     h^trans image, scaled back to the world (eqs. 27-30)."""
@@ -209,7 +284,7 @@ def test_the_outside_set_barrier_is_the_authors_reward(sets):
 TINY_HYBRID_RUN = ["train", "hybrid", "--mode", "1", "--steps", "512", "--set", "n_envs=2", "--set", "n_steps=128",
                    "--set", "n_epochs=1", "--no-progress", "--critical-start-fraction", "0.5", "--far-start-fraction",
                    "0.25", "--far-start-heading", "away", "--pursuit-fraction", "0.5", "--world-barrier",
-                   "--obstacle-margin", "0.1", "--clutter", "2"]
+                   "--obstacle-margin", "0.1", "--sway-fraction", "0.5", "--clutter", "2"]
 """Every option of `train hybrid` at once, 2 tiny updates: the two CLI tests below share its compiled update."""
 
 
@@ -237,6 +312,7 @@ def test_train_hybrid_cli_records_its_inputs(tmp_path):
     assert info["far_start_heading"] == "away" and info["world_barrier"] is True and info["obstacle_margin"] == 0.1
     assert info["clutter"]["max_partners"] == 2
     assert info["pursuit"] == {"fraction": 0.5, "max_speed": 0.8, "world_margin": 1.0, "path_checks": 11}
+    assert info["sway"] == {"fraction": 0.5, "max_amplitude": 1.0, "period": 12.0, "path_checks": 41}
     with pytest.raises(SystemExit) as exc:  # argparse: not a fraction
         main(args + ["--pursuit-fraction", "1.5"])
     assert exc.value.code == 2

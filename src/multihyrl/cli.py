@@ -205,7 +205,7 @@ def cmd_train_normal(args) -> None:
 
 def cmd_train_hybrid(args) -> None:
     from .artifacts import agent_path
-    from .hybrid.policies import Clutter, Pursuit, set_task
+    from .hybrid.policies import Clutter, Pursuit, Sway, set_task
     from .hybrid.sets import load, read_sets_sidecar
     from .learning.checkpoint import load_agent
 
@@ -219,14 +219,17 @@ def cmd_train_hybrid(args) -> None:
     clutter = Clutter(max_partners=args.clutter)
     try:
         pursuit = Pursuit(fraction=args.pursuit_fraction, max_speed=args.pursuit_speed)
+        sway = Sway(fraction=args.sway_fraction, max_amplitude=args.sway_amplitude)
     except ValueError as err:
         raise MultiHyRLError(f"train hybrid: {err}") from None
     if pursuit.fraction > 0 and args.set_barrier != "inside":
         raise MultiHyRLError("train hybrid: --pursuit-fraction needs --set-barrier inside (docs/METHOD.md §12.5)")
+    if sway.fraction > 0 and args.set_barrier != "inside":
+        raise MultiHyRLError("train hybrid: --sway-fraction needs --set-barrier inside (docs/METHOD.md §12.8)")
     task = set_task(load(args.sets), args.mode, cfg.env, critical_start_fraction=args.critical_start_fraction,
                     set_barrier=args.set_barrier, clutter=clutter, far_start_fraction=args.far_start_fraction,
                     far_start_heading=args.far_start_heading, pursuit=pursuit, world_barrier=args.world_barrier,
-                    obstacle_margin=args.obstacle_margin)
+                    obstacle_margin=args.obstacle_margin, sway=sway)
     _train(args, cfg, task=task, init_from=init_params, name=f"pi{args.mode}",
            extra_meta={"init_from": str(args.init), "init_sha256": init_info.get("params_sha256"),
                        "sets": str(args.sets or "shipped"), "sets_sha256": read_sets_sidecar(args.sets)["sha256"],
@@ -234,7 +237,7 @@ def cmd_train_hybrid(args) -> None:
                        "set_barrier": args.set_barrier, "clutter": clutter.to_dict(),
                        "far_start_fraction": args.far_start_fraction, "far_start_heading": args.far_start_heading,
                        "pursuit": pursuit.to_dict(), "world_barrier": args.world_barrier,
-                       "obstacle_margin": args.obstacle_margin})
+                       "obstacle_margin": args.obstacle_margin, "sway": sway.to_dict()})
 
 
 def cmd_train_adversary(args) -> None:
@@ -666,6 +669,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the barrier sees obstacles M metres larger than they are, so that grazing one costs what "
                         "touching it costs; collisions keep the true radii (default 0: the paper's reward; "
                         "docs/METHOD.md §12.7)")
+    p.add_argument("--sway-fraction", type=FRACTION, default=0.0, metavar="F",
+                   help="fraction of episodes whose focused obstacle oscillates across the line to p*, as App. C.1's "
+                        "obstacles do (default 0: the paper's static obstacle; docs/METHOD.md §12.8)")
+    p.add_argument("--sway-amplitude", type=NONNEGATIVE, default=1.0, metavar="A",
+                   help="largest amplitude of the oscillation, m (uniform in [0, A]; period 12 s; default 1)")
     p.add_argument("--set-barrier", choices=["inside", "outside"], default="inside",
                    help="inside: Sec. 4.4's barrier on the boundary of M^ext_q from inside (default); outside: the "
                         "authors' released reward, no set barrier inside, a clipped one and 1 per second outside "

@@ -42,7 +42,7 @@ from .config import PAPER, EnvConfig, config_from_dict
 from .errors import MultiHyRLError
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
-from .hybrid.policies import FAR_START_HEADINGS, Clutter, Pursuit
+from .hybrid.policies import FAR_START_HEADINGS, Clutter, Pursuit, Sway
 from .hybrid.supervisor import E_P_CAP, TURN_BAND
 from .learning.ppo import PPOConfig
 
@@ -58,7 +58,7 @@ class FineTune:
     distribution (beyond the paper): p* moving in a fraction of the episodes (`pursuit`, docs/METHOD.md
     §12.5) and far starts (`far_start_fraction`, `far_start_heading`, §12.4); the pi stage's PPO
     settings, `steps` env steps, PPO seed = the stage's seed + `seed_offset`; `obstacle_margin` grows the
-    obstacles the barrier sees (§12.7)."""
+    obstacles the barrier sees (§12.7); `sway` makes the focused obstacle oscillate (§12.8)."""
 
     steps: int
     seed_offset: int
@@ -66,6 +66,7 @@ class FineTune:
     far_start_fraction: float = 0.0
     far_start_heading: str = "towards"  # `hybrid.policies.FAR_START_HEADINGS`
     obstacle_margin: float = 0.0  # metres the barrier adds to every obstacle (§12.7; 0: the paper's reward)
+    sway: Sway = field(default_factory=Sway)  # the focused obstacle oscillating (§12.8; fraction 0: static)
 
     def __post_init__(self):
         if self.steps < 1:
@@ -376,13 +377,14 @@ def _fine_tune(ctx: Context, q: int, training: HybridTraining, tune: FineTune, c
                     critical_start_fraction=training.critical_start_fraction,
                     clutter=training.clutter, far_start_fraction=tune.far_start_fraction,
                     far_start_heading=tune.far_start_heading, pursuit=tune.pursuit,
-                    obstacle_margin=tune.obstacle_margin)
+                    obstacle_margin=tune.obstacle_margin, sway=tune.sway)
     _train(ctx, f"pi{q}", cfg.replace(total_steps=tune.steps), seed + tune.seed_offset, here=here, task=task,
            init_from=init_params, extra_meta={**meta, "init_from": str(previous / "agent.npz"),
                                               "init_sha256": init_sha256, "far_start_fraction": tune.far_start_fraction,
                                               "far_start_heading": tune.far_start_heading,
                                               "pursuit": tune.pursuit.to_dict(),
-                                              "obstacle_margin": tune.obstacle_margin})
+                                              "obstacle_margin": tune.obstacle_margin,
+                                              "sway": tune.sway.to_dict()})
 
 
 def final_pi(ctx: Context, q: int, seed: int) -> Path:
@@ -608,10 +610,15 @@ def _starts_key(cfg: ReproduceConfig) -> tuple[str, ...]:
 
 
 def _training_key(training: HybridTraining) -> dict:
-    """A pi stage's training settings in its key, `fine_tunes` only when there are some (so a
-    configuration without them keeps the keys of before they existed)."""
+    """A pi stage's training settings in its key, `fine_tunes` only when there are some and a fine-tune's
+    `sway` only when it sways (so a configuration without them keeps the keys of before they existed)."""
     settings = dataclasses.asdict(training)
-    return settings if training.fine_tunes else {k: v for k, v in settings.items() if k != "fine_tunes"}
+    if not training.fine_tunes:
+        return {k: v for k, v in settings.items() if k != "fine_tunes"}
+    for tune, record in zip(training.fine_tunes, settings["fine_tunes"]):
+        if tune.sway.fraction == 0:
+            del record["sway"]
+    return settings
 
 
 def _seeds_key(cfg: ReproduceConfig) -> tuple[int, ...]:

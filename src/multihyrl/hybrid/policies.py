@@ -23,6 +23,10 @@ constant velocity away from the focused obstacle, as the carrier moves that a ch
 capture the flag; the sets' clearance is then taken about the current p*, through h^trans as the
 supervisor does in evaluation.
 
+`sway` (beyond the paper, docs/METHOD.md §12.8) makes the focused obstacle oscillate in a fraction
+of the episodes, as App. C.1's obstacles do; the sets' clearance is then taken in the frame of the
+obstacle's current place, again through h^trans.
+
 The set's distance grid is baked into the compiled step as a constant (one 1201 x 1201
 float32 array, 5.8 MB).
 """
@@ -248,6 +252,104 @@ class PursuitTask(ClutteredTask):
         return E.error_vector(here, state.position, state.heading)
 
 
+@dataclass(frozen=True)
+class Sway:
+    """The focused obstacle oscillating in pi_q's training (docs/METHOD.md §12.8).
+
+    With probability `fraction` an episode's focused obstacle moves as App. C.1's obstacles do,
+    c(t) = c_0 + a u (sin(omega t + phi) - sin(phi)) with omega = 2 pi / `period`: it is at its
+    canonical place c_0 at t = 0 (so the starts and the sets' frame at the start are the static
+    task's), its speed is at most a omega; a is uniform on [0, `max_amplitude`], phi on [0, 2 pi),
+    and the unit vector u within pi/4 of the normal to the line from c_0 to p* (C.1's obstacles
+    move across that line). An episode whose path over the horizon (`path_checks` points) would
+    bring the obstacle's boundary within the (O3) distance sqrt(2) w_bev / 2 of p* (the episode's
+    p*(t) if it moves) or of a partner's boundary keeps its obstacle still. fraction = 0 is the
+    paper's static obstacle.
+    """
+
+    fraction: float = 0.0
+    max_amplitude: float = 1.0
+    period: float = 12.0
+    path_checks: int = 41
+
+    def __post_init__(self):
+        if not 0.0 <= self.fraction <= 1.0:
+            raise ValueError(f"sway fraction must be in [0, 1], got {self.fraction}")
+        if not (math.isfinite(self.max_amplitude) and self.max_amplitude >= 0):
+            raise ValueError(f"sway max_amplitude must be a finite number >= 0, got {self.max_amplitude}")
+        if not (math.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"sway period must be a finite number > 0, got {self.period}")
+        if self.path_checks < 2:
+            raise ValueError(f"sway path_checks must be >= 2, got {self.path_checks}")
+
+    @property
+    def omega(self) -> float:
+        return 2 * math.pi / self.period
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def swayed_centre(obstacle, amplitude, phase, t, sway: Sway):
+    """c(t) of `Sway`: the focused obstacle's centre at time t, amplitude = a u (..., 2)."""
+    return obstacle + amplitude * (jnp.sin(sway.omega * t + phase) - jnp.sin(phase))[..., None]
+
+
+def sample_sway(key, sway: Sway, obstacle, setpoint, drift, partners, radius: float, env: EnvConfig = PAPER):
+    """One episode's (a u (2,), phi) of `Sway`: a u = 0 unless the episode sways and its path stays
+    (O3)-clear of p*(t) and of the partners' boundaries."""
+    k_on, k_amp, k_dir, k_phase = jax.random.split(key, 4)
+    across = jnp.arctan2(setpoint[1] - obstacle[1], setpoint[0] - obstacle[0]) + jnp.pi / 2
+    angle = across + jax.random.uniform(k_dir, minval=-jnp.pi / 4, maxval=jnp.pi / 4)
+    amplitude = jax.random.uniform(k_amp, maxval=sway.max_amplitude) * jnp.stack([jnp.cos(angle), jnp.sin(angle)])
+    phase = jax.random.uniform(k_phase, maxval=2 * jnp.pi)
+    times = jnp.linspace(0.0, env.horizon * env.dt, sway.path_checks)
+    path = swayed_centre(obstacle, amplitude, phase, times, sway)  # (K, 2)
+    o3 = math.sqrt(2) * env.w_bev / 2 + radius
+    clear = jnp.all(jnp.linalg.norm(path - (setpoint + times[:, None] * drift), axis=-1) > o3)
+    clear &= jnp.all(jnp.linalg.norm(path[:, None] - partners[None], axis=-1) > o3 + radius)
+    swaying = (jax.random.uniform(k_on) < sway.fraction) & clear
+    return jnp.where(swaying, amplitude, 0.0).astype(jnp.float32), phase.astype(jnp.float32)
+
+
+@dataclass(frozen=True)
+class SwayState(PursuitState):
+    """A `PursuitState` plus the focused obstacle's oscillation (`Sway`)."""
+
+    sway_amplitude: Any = None  # (..., 2) float32: a u, zero for a still obstacle
+    sway_phase: Any = None  # (...,) float32: phi
+
+
+jax.tree_util.register_dataclass(
+    SwayState, data_fields=["position", "heading", "step", "partners", "drift", "sway_amplitude", "sway_phase"],
+    meta_fields=[])
+
+
+def with_focused_at(layout: Layout, centre) -> Layout:
+    """`layout` (a traced one of `with_partners`) with its first, focused obstacle moved to `centre`."""
+    return dataclasses.replace(layout, centres=jnp.asarray(layout.centres, jnp.float32).at[0].set(centre))
+
+
+@dataclass(frozen=True)
+class SwayTask(PursuitTask):
+    """A `PursuitTask` whose focused obstacle may oscillate (`SwayState`): the images show it where it is."""
+
+    sway: Sway = Sway()
+
+    def image_terms(self, state: SwayState):
+        obstacle = self.params.layout.centres_at(0.0)[0]
+
+        def one(partners, amplitude, phase, position, heading, step):
+            t = step * self.env.dt
+            layout = with_focused_at(with_partners(self.params.layout, partners),
+                                     swayed_centre(obstacle, amplitude, phase, t, self.sway))
+            return E.image_terms(layout, position, heading, t, self.env)
+
+        row_room, col_sq = jax.vmap(one)(state.partners, state.sway_amplitude, state.sway_phase, state.position,
+                                         state.heading, state.step)
+        return jnp.moveaxis(row_room, 0, 1), jnp.moveaxis(col_sq, 0, 1)  # (k, B, n_res)
+
+
 FAR_START_HEADINGS = ("towards", "away")
 """Headings of the far starts: §4.2's (towards p* plus U(-pi/2, pi/2)), or those turned by pi (p* behind)."""
 
@@ -269,7 +371,8 @@ def far_start(key, params: E.EnvParams, inside: Callable, env: EnvConfig = PAPER
 def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonical",
              critical_start_fraction: float = 0.0, set_barrier: str = "inside",
              clutter: Clutter = Clutter(), far_start_fraction: float = 0.0, far_start_heading: str = "towards",
-             pursuit: Pursuit = Pursuit(), world_barrier: bool = False, obstacle_margin: float = 0.0) -> Task:
+             pursuit: Pursuit = Pursuit(), world_barrier: bool = False, obstacle_margin: float = 0.0,
+             sway: Sway = Sway()) -> Task:
     """The PPO task of pi_q in the canonical setting.
 
     Starts: uniform on M^ext_q within 2 w_bev of the obstacle (docs/METHOD.md §12). With
@@ -294,6 +397,9 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     obstacles were m larger (`inflated`), so that grazing an obstacle costs what touching one
     costs; "left" / collision and everything else keep the true clearance (a project option,
     docs/METHOD.md §12.7; the paper's reward is m = 0).
+    With `sway.fraction` > 0, the focused obstacle oscillates in that fraction of the episodes
+    (`Sway`): the images, collisions, the barrier and the set's frame (through h^trans, as with a
+    moving p*) follow its current place (a project option, docs/METHOD.md §12.8).
     """
     if not (math.isfinite(obstacle_margin) and obstacle_margin >= 0.0):
         raise ValueError(f"obstacle_margin must be a finite number >= 0, got {obstacle_margin}")
@@ -318,9 +424,10 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
     critical = jnp.asarray(sets.critical_points, jnp.float32)
     obstacle = params.layout.centres_at(0.0)[0]
 
-    moving = pursuit.fraction > 0
+    swaying = sway.fraction > 0
+    moving = pursuit.fraction > 0 or swaying
     if moving and set_barrier != "inside":
-        raise ValueError("a moving set point (pursuit) supports set_barrier='inside' only")
+        raise ValueError("a moving set point (pursuit) or obstacle (sway) supports set_barrier='inside' only")
     cluttered = clutter.max_partners > 0 or moving  # a pursuit state carries its (maybe no) partners
     radius = float(params.layout.radii[0])
 
@@ -355,6 +462,11 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
         heading = E.wrap_angle(E.heading_towards(k_head, params.setpoint, position, env.start_heading_spread) + turn)
         if moving:
             drift = sample_drift(jax.random.fold_in(key, 4), pursuit, obstacle, params.setpoint, partners, radius, env)
+            if swaying:
+                amplitude, phase = sample_sway(jax.random.fold_in(key, 5), sway, obstacle, params.setpoint, drift,
+                                               partners, radius, env)
+                return SwayState(position=position, heading=heading, step=jnp.int32(0), partners=partners,
+                                 drift=drift, sway_amplitude=amplitude, sway_phase=phase)
             return PursuitState(position=position, heading=heading, step=jnp.int32(0), partners=partners, drift=drift)
         if cluttered:
             return ClutteredState(position=position, heading=heading, step=jnp.int32(0), partners=partners)
@@ -364,6 +476,10 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
         here = episode_params(state.partners if cluttered else None)
         if moving:  # p* after the hold: the terms of E.transition (errors, reached) follow it
             here = dataclasses.replace(here, setpoint=setpoint_at(params.setpoint, state.drift, state.step + 1, env.dt))
+        focused = obstacle
+        if swaying:  # the obstacle after the hold: collisions, the barrier and the set's frame follow it
+            focused = swayed_centre(obstacle, state.sway_amplitude, state.sway_phase, (state.step + 1) * env.dt, sway)
+            here = dataclasses.replace(here, layout=with_focused_at(here.layout, focused))
         nxt, _, terminated, truncated, info = E.transition(state, action, here, env)
         errors = E.error_vector(here.setpoint, nxt.position, nxt.heading)
         t = nxt.step * env.dt
@@ -371,7 +487,7 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
         def clearance_in(layout):
             """d for the barrier with the obstacles of `layout`, and whether p is inside M^ext_q."""
             if moving:
-                d, inside = moving_set_clearance(sets, q, nxt.position, layout, obstacle, here.setpoint, t), None
+                d, inside = moving_set_clearance(sets, q, nxt.position, layout, focused, here.setpoint, t), None
             elif set_barrier == "inside":
                 d, inside = set_clearance(sets, q, nxt.position, layout, t), None
             else:
@@ -387,12 +503,17 @@ def set_task(sets: Sets, q: int, env: EnvConfig = PAPER, layout: str = "canonica
             reward = E.reward_terms(errors, barrier_clearance, env) - env.dt * (~inside)
         else:
             reward, left = E.reward_terms(errors, barrier_clearance, env), clearance <= 0
-        if moving:
+        if swaying:
+            nxt = SwayState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners,
+                            drift=state.drift, sway_amplitude=state.sway_amplitude, sway_phase=state.sway_phase)
+        elif moving:
             nxt = PursuitState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners,
                                drift=state.drift)
         elif cluttered:
             nxt = ClutteredState(position=nxt.position, heading=nxt.heading, step=nxt.step, partners=state.partners)
         return nxt, reward, terminated, truncated, {**info, "collision": info["collision"] | left}
 
+    if swaying:
+        return SwayTask(params=params, env=env, initial_state=initial_state, transition=transition, sway=sway)
     kind = PursuitTask if moving else ClutteredTask if cluttered else Task
     return kind(params=params, env=env, initial_state=initial_state, transition=transition)
