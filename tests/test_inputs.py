@@ -279,8 +279,15 @@ def test_random_layouts_from_the_command_line_take_their_draw_and_starts(capsys,
     assert len(times) == 8 and max(times) > 10.0  # starts facing away: some run past the paper's 10 s
 
 
+@pytest.mark.parametrize("option", ["--pursuit-speed", "--sway-amplitude"])
 @pytest.mark.parametrize("value", ["nan", "inf", "-0.1"])
-def test_a_pursuit_speed_that_is_not_a_finite_non_negative_number_is_a_usage_error(capsys, value):
+def test_a_speed_or_amplitude_that_is_not_a_finite_non_negative_number_is_a_usage_error(capsys, option, value):
     with pytest.raises(SystemExit) as exc:
-        main(["train", "hybrid", "--mode", "0", "--pursuit-speed", value, "--out", "x"])
+        main(["train", "hybrid", "--mode", "0", option, value, "--out", "x"])
     assert exc.value.code == 2 and "a number >= 0" in capsys.readouterr().err
+
+
+def test_a_swaying_obstacle_with_the_authors_set_barrier_is_refused(tmp_path, capsys):
+    assert main(["train", "hybrid", "--mode", "0", "--sway-fraction", "0.5", "--set-barrier", "outside",
+                 "--out", str(tmp_path / "x")]) != 0
+    assert "--sway-fraction needs --set-barrier inside" in capsys.readouterr().err

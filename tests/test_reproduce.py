@@ -160,6 +160,24 @@ def test_fine_tunes_train_pi_q_further_from_the_base_runs_weights_and_make_the_p
     assert R.load_config(path, quick=True).pi0.fine_tunes == tunes[:1]
 
 
+def test_a_fine_tunes_sway_is_read_from_a_config_file_and_keyed_only_when_it_sways(tmp_path):
+    """`FineTune.sway` (docs/METHOD.md §12.8) loads from TOML, is checked, and a still one leaves the key
+    as it was before the field existed."""
+    from multihyrl.hybrid.policies import Sway
+
+    path = tmp_path / "sway.toml"
+    path.write_text('[[pi0.fine_tunes]]\nsteps = 512\nseed_offset = 40\nsway = {fraction = 0.5, max_amplitude = 0.8}\n')
+    training = R.load_config(path, quick=True).pi0
+    assert training.fine_tunes[0].sway == Sway(fraction=0.5, max_amplitude=0.8)
+    assert R._training_key(training)["fine_tunes"][0]["sway"]["fraction"] == 0.5
+    still = dataclasses.replace(training, fine_tunes=(dataclasses.replace(training.fine_tunes[0], sway=Sway()),))
+    record = R._training_key(still)["fine_tunes"][0]
+    assert "sway" not in record and record["steps"] == 512 and record["seed_offset"] == 40
+    path.write_text('[[pi0.fine_tunes]]\nsteps = 512\nseed_offset = 40\nsway = {fraction = 1.5}\n')
+    with pytest.raises((ValueError, R.MultiHyRLError), match="sway fraction"):
+        R.load_config(path, quick=True)
+
+
 def test_rerun_is_cached_and_a_changed_setting_reruns_only_what_depends_on_it(quick):
     t0 = time.perf_counter()
     result = R.reproduce(quick, R.QUICK, progress=False, log=_quiet)
