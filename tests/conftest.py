@@ -53,8 +53,9 @@ def _free_compiled_code():
 LONGEST_MODULES = ("test_reproduce.py", "test_attacks.py", "test_policies.py", "test_ppo.py", "test_cli_pipeline.py",
                    "test_stop_resume.py", "test_supervisor.py", "test_appendix_c.py")
 """Modules scheduled first, longest first (`pytest --durations`, 2026-12-20: 313, 150, 137, 89, 87, 60, 53, 45 s):
-`--dist loadfile` hands modules to the two workers in collection order, and a long one started last would run
-alone at the end while the other worker idles (the end-to-end `reproduce --quick` module did, before)."""
+`--dist loadfile --no-loadscope-reorder` (pyproject.toml) hands modules to the two workers in collection order, and a
+long one started last would run alone at the end while the other worker idles. Without `--no-loadscope-reorder`
+(pytest-xdist >= 3.8) xdist sorts the modules by their number of tests instead and this order has no effect."""
 
 
 def pytest_collection_modifyitems(items):
