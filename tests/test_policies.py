@@ -15,6 +15,7 @@ from multihyrl.hybrid.policies import (
     Pursuit,
     Sway,
     moving_set_clearance,
+    sample_sway,
     set_clearance,
     set_task,
     setpoint_at,
@@ -155,11 +156,13 @@ def test_sway_moves_the_focused_obstacle_across_the_line_to_the_setpoint(sets):
     at = lambda p: dataclasses.replace(one, position=jnp.asarray(p, jnp.float32), step=jnp.int32(k - 1))  # noqa: E731
     assert bool(task.transition(at(later), jnp.zeros(2))[4]["collision"])
     assert not bool(task.transition(at(obstacle), jnp.zeros(2))[4]["collision"])
-    # mixing: a fraction 0.5 sways about half of what fraction 1 sways
-    half = set_task(sets, 1, clutter=Clutter(max_partners=3), sway=dataclasses.replace(sway, fraction=0.5))
-    amp_half = np.asarray(jax.jit(jax.vmap(half.initial_state))(jax.random.split(jax.random.PRNGKey(6), 800))
-                          .sway_amplitude)
-    assert 0.4 * swaying.mean() < (np.linalg.norm(amp_half, axis=1) > 0).mean() < 0.6 * swaying.mean()
+    # mixing: with the same draws, fraction 0.5 sways about half of the episodes that fraction 1 sways, and no other
+    parked = jnp.full((3, 2), 1.0e3)
+    draw = lambda f: jax.vmap(lambda key: sample_sway(key, dataclasses.replace(sway, fraction=f), obstacle,  # noqa: E731
+                                                      jnp.zeros(2), jnp.zeros(2), parked, PAPER.obstacle_radius)[0])
+    keys = jax.random.split(jax.random.PRNGKey(6), 800)
+    every, half = (np.linalg.norm(np.asarray(draw(f)(keys)), axis=1) > 0 for f in (1.0, 0.5))
+    assert np.all(every[half]) and 0.4 * every.sum() < half.sum() < 0.6 * every.sum()
     with pytest.raises(ValueError):
         Sway(fraction=1.5)
     with pytest.raises(ValueError):
