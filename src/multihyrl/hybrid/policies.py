@@ -159,12 +159,16 @@ def with_partners(base: Layout, partners) -> Layout:
 class ClutteredTask(Task):
     """A `Task` whose states carry their episode's partner obstacles (`ClutteredState`)."""
 
-    def image_terms(self, state: ClutteredState):
-        def one(partners, position, heading, step):
-            return E.image_terms(with_partners(self.params.layout, partners), position, heading,
-                                 step * self.env.dt, self.env)
+    def episode_layout(self, state: ClutteredState) -> Layout:
+        """The layout one episode's state sees: the focused obstacle and its partners."""
+        return with_partners(self.params.layout, state.partners)
 
-        row_room, col_sq = jax.vmap(one)(state.partners, state.position, state.heading, state.step)
+    def image_terms(self, state: ClutteredState):
+        def one(episode):
+            return E.image_terms(self.episode_layout(episode), episode.position, episode.heading,
+                                 episode.step * self.env.dt, self.env)
+
+        row_room, col_sq = jax.vmap(one)(state)
         return jnp.moveaxis(row_room, 0, 1), jnp.moveaxis(col_sq, 0, 1)  # (k, B, n_res)
 
 
@@ -336,18 +340,11 @@ class SwayTask(PursuitTask):
 
     sway: Sway = Sway()
 
-    def image_terms(self, state: SwayState):
+    def episode_layout(self, state: SwayState) -> Layout:
         obstacle = self.params.layout.centres_at(0.0)[0]
-
-        def one(partners, amplitude, phase, position, heading, step):
-            t = step * self.env.dt
-            layout = with_focused_at(with_partners(self.params.layout, partners),
-                                     swayed_centre(obstacle, amplitude, phase, t, self.sway))
-            return E.image_terms(layout, position, heading, t, self.env)
-
-        row_room, col_sq = jax.vmap(one)(state.partners, state.sway_amplitude, state.sway_phase, state.position,
-                                         state.heading, state.step)
-        return jnp.moveaxis(row_room, 0, 1), jnp.moveaxis(col_sq, 0, 1)  # (k, B, n_res)
+        return with_focused_at(super().episode_layout(state),
+                               swayed_centre(obstacle, state.sway_amplitude, state.sway_phase,
+                                             state.step * self.env.dt, self.sway))
 
 
 FAR_START_HEADINGS = ("towards", "away")
