@@ -55,6 +55,21 @@ def test_bench_env_json(tmp_path):
     assert data["env_steps_per_s"] == pytest.approx(32 * 10 / data["seconds"])
 
 
+def test_bench_train_times_the_pi_task_among_partners(tmp_path, capsys):
+    """`bench train --task pi0 --clutter N` times pi_0's set-restricted task (what `reproduce`'s pi
+    stages train), with PPO fields overridden; partners are refused on the normal agent's task."""
+    path = tmp_path / "t.json"
+    tiny = ["--set", "n_envs=2", "--set", "n_steps=32", "--set", "n_epochs=1", "--updates", "1"]
+    assert main(["bench", "train", "--task", "pi0", "--clutter", "2", *tiny, "--json", str(path)]) == 0
+    data = json.loads(path.read_text())
+    assert (data["task"], data["clutter"], data["steps_per_update"]) == ("pi0", 2, 64)
+    assert data["gradient_steps_per_update"] == 1
+    assert data["env_steps_per_s"] == pytest.approx(64 / data["update_seconds"][0])
+    capsys.readouterr()
+    assert main(["bench", "train", "--task", "normal", "--clutter", "2", *tiny]) == 2
+    assert "clutter applies to the pi tasks only" in capsys.readouterr().err
+
+
 def test_compilation_cache_dir_resolution(tmp_path):
     from multihyrl.cli import compilation_cache_dir
 

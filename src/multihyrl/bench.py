@@ -131,19 +131,44 @@ def _time_updates(init, update, updates: int, seed: int) -> tuple[float, list[fl
     return first, times
 
 
-def bench_train(updates: int = 2, seed: int = 0, config: str = "paper") -> dict:
+BENCH_TASKS = ("normal", "pi0", "pi1")
+"""What `bench train --task` times: the normal agent's canonical task (Sec. 3.2) or pi_q's
+set-restricted one (Sec. 4.4) with the shipped sets, as `reproduce`'s stages train them."""
+
+
+def training_task(task: str, cfg, clutter: int):
+    """The PPO task of a `bench train` run: None for the canonical one (`ppo.Task.standard`), or
+    pi_q's among 0..`clutter` partner obstacles per episode (`hybrid.policies.set_task`)."""
+    if task not in BENCH_TASKS:
+        raise ValueError(f"task must be one of {BENCH_TASKS}, got {task!r}")
+    if task == "normal":
+        if clutter:
+            raise ValueError("clutter applies to the pi tasks only (task pi0 or pi1)")
+        return None
+    from .hybrid.policies import Clutter, set_task
+    from .hybrid.sets import load
+
+    return set_task(load(), int(task[-1]), cfg.env, layout=cfg.layout, clutter=Clutter(max_partners=clutter))
+
+
+def bench_train(updates: int = 2, seed: int = 0, config: str = "paper", task: str = "normal", clutter: int = 0,
+                overrides: tuple[str, ...] = ()) -> dict:
     """End-to-end PPO throughput with a named config (`multihyrl bench train`): rollout of
     8 x 2048 steps + 10 epochs of minibatch-64 updates, timed over `updates` updates after a
-    compile-and-warm-up update."""
+    compile-and-warm-up update. `task` picks the normal agent's task or pi_q's (`training_task`;
+    `reproduce`'s pi stages train with `clutter` = 3); `overrides` are `FIELD=VALUE` PPO settings."""
     from .learning.ppo import PRESETS, make_train
 
-    cfg = PRESETS[config]
-    init, update, _ = make_train(cfg)
+    cfg = PRESETS[config].with_overrides(list(overrides))
+    init, update, _ = make_train(cfg, training_task(task, cfg, clutter))
     first, times = _time_updates(init, update, updates, seed)
     seconds = sum(times)
     return {
         "benchmark": "train",
         "config": config,
+        "task": task,
+        "clutter": clutter,
+        "overrides": list(overrides),
         "env_steps_per_s": updates * cfg.rollout_size / seconds,
         "best_update_env_steps_per_s": cfg.rollout_size / min(times),
         "updates_timed": updates,

@@ -472,7 +472,12 @@ def cmd_bench_env(args) -> None:
 def cmd_bench_train(args) -> None:
     from .bench import bench_train
 
-    print_json(bench_train(updates=args.updates, seed=args.seed, config=args.config), args.json)
+    try:
+        result = bench_train(updates=args.updates, seed=args.seed, config=args.config, task=args.task,
+                             clutter=args.clutter, overrides=tuple(args.set or ()))
+    except ValueError as exc:
+        raise MultiHyRLError(f"bench train: {exc}") from None
+    print_json(result, args.json)
 
 
 def cmd_bench_adversary(args) -> None:
@@ -847,6 +852,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--updates", type=POSITIVE_INT, default=2,
                    help="PPO updates timed after a warm-up update (default 2)")
     p.add_argument("--config", default="paper", choices=["paper"], help="default paper")
+    p.add_argument("--task", default="normal", choices=["normal", "pi0", "pi1"],
+                   help="the normal agent's task (default) or pi_q's restricted to its set (Sec. 4.4)")
+    p.add_argument("--clutter", type=NONNEGATIVE_INT, default=0, metavar="N",
+                   help="pi tasks: 0..N partner obstacles per episode, as `train hybrid --clutter` "
+                        "(reproduce's pi stages: 3; default 0)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override one PPO field (repeatable), as in `train`")
     p.set_defaults(func=cmd_bench_train)
     p = bsub.add_parser("adversary", help="the learned adversary's PPO against a victim, samples/s",
                         parents=[o["seed"], o["json"]])
