@@ -366,10 +366,27 @@ def test_training_stage_killed_with_sigkill_resumes_to_the_same_agent(quick, tmp
     assert (killed / "normal" / "running.json").exists() and not (killed / "normal" / "stage.json").exists()
     resumed = R.reproduce(killed, R.QUICK, until="normal", progress=False, log=_quiet)["stages"]["normal"]
     assert resumed["ran"] and resumed["resumed"]
+    # its seconds count the killed part too: from its start to the checkpoint it had written
+    assert 0 < resumed["earlier_parts_seconds"] < resumed["seconds"]
     # the same agent as the uninterrupted run of the fixture
     sha = [read_sidecar(d / "normal" / "agent.npz")["params_sha256"] for d in (killed, quick)]
     assert sha[0] == sha[1]
     assert resumed["key"] == json.loads((quick / "normal" / "stage.json").read_text())["key"]
+
+
+def test_a_resumed_stage_counts_its_earlier_parts(tmp_path):
+    """`earlier_parts_seconds`: the parts before the last as counted, plus the last from its start to
+    the newest file it wrote; running.json itself does not count, and an unreadable start adds nothing."""
+    started = time.time() - 100
+    running = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)), "earlier_parts_seconds": 5.0}
+    (tmp_path / "checkpoint").mkdir()
+    for name, age in (("checkpoint/run.json", 60), ("curve.csv", 70), ("running.json", 0)):
+        (tmp_path / name).write_text("{}")
+        os.utime(tmp_path / name, (time.time() - age,) * 2)
+    assert R.earlier_parts_seconds(tmp_path, running) == pytest.approx(5 + 40, abs=1.5)
+    assert R.earlier_parts_seconds(tmp_path, {"started": "yesterday", "earlier_parts_seconds": 5.0}) == 5.0
+    assert R.earlier_parts_seconds(tmp_path / "checkpoint", {**running, "earlier_parts_seconds": 0}) == \
+        pytest.approx(40, abs=1.5)
 
 
 def test_failure_rows_pool_settings_per_group():

@@ -24,6 +24,7 @@ on random layouts of their own seeds (`run_select`).
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import hashlib
 import json
 import math
@@ -748,6 +749,19 @@ def continued_update(here: Path, continues: str, updates: int) -> int | None:
     return max(done) if done and max(done) <= updates else None
 
 
+def earlier_parts_seconds(here: Path, running: dict) -> float:
+    """Wall time of the earlier parts of a stage resumed in `here`, from its `running.json`: what the
+    parts before the last had counted, plus the last one's, from its start to the newest file it wrote
+    (a killed part records no end; a training stage writes its checkpoint and curve every
+    `checkpoint_every` updates)."""
+    try:
+        started = datetime.datetime.strptime(running["started"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
+    except (KeyError, TypeError, ValueError):
+        return float(running.get("earlier_parts_seconds", 0.0))
+    written = [p.stat().st_mtime for p in here.rglob("*") if p.is_file() and p.name != "running.json"]
+    return float(running.get("earlier_parts_seconds", 0.0)) + max([0.0] + [t - started for t in written])
+
+
 def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
               note: dict | None = None, continues: str = "") -> tuple[dict, bool]:
     """Run `stage` unless cached; returns (its record, whether it ran). `note` goes into the record.
@@ -760,8 +774,9 @@ def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
     running = here / "running.json"
     earlier = _read_json(running)
     same_run = earlier.get("key") == key and not force
-    if same_run:  # a resumed run keeps what it continued from
+    if same_run:  # a resumed run keeps what it continued from, and the time its earlier parts took
         since = {k: v for k, v in earlier.items() if k == "continued_from_update"}
+        since["earlier_parts_seconds"] = round(earlier_parts_seconds(here, earlier), 1)
     else:
         start = None if force or stage.budget is None else continued_update(here, continues, stage.budget(ctx.cfg))
         since = {} if start is None else {"continued_from_update": start}
@@ -772,7 +787,8 @@ def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
                           **since})
     t0 = time.perf_counter()
     stage.run(ctx)
-    record = {"stage": stage.name, "key": key, "continues": continues, "seconds": round(time.perf_counter() - t0, 1),
+    seconds = time.perf_counter() - t0 + since.get("earlier_parts_seconds", 0.0)
+    record = {"stage": stage.name, "key": key, "continues": continues, "seconds": round(seconds, 1),
               "resumed": same_run, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "outputs": output_hashes(here),
               **since, **(note or {})}
     _write_json(here / "stage.json", record)

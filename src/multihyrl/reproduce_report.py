@@ -87,7 +87,8 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
     lines += [report.markdown_table(stage_rows),
               "", f"Total wall time of the stages: {stages_wall_time(records):.1f} s "
               "(a cached stage shows the time it took when it ran; stages run side by side count once, "
-              "by the longest; a resumed stage shows the time of its last part).", ""]
+              "by the longest; a resumed stage adds its earlier parts, each timed from its start to the last file it "
+              "wrote).", ""]
     sections = {
         "normal": lambda: [_image(out, out / "normal" / "curve.png", "normal agent's training curve"), ""],
         "check": lambda: [f"`{json.dumps(_read(out / 'check' / 'check.json'))}`", ""],
