@@ -59,25 +59,30 @@ def test_hybrid_agent_spec(tmp_path):
     assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid:pi0=nope", "--ics", "circle:7:4"]) == 2
 
 
-def test_hybrid_clutter_is_the_cluttered_pair_with_the_cap_and_its_parts_can_be_replaced():
-    """`hybrid-clutter` = the shipped cluttered pi_0 / pi_1, the shipped sets and e_p capped at the
-    training range of its starts (6 m); its parts are replaced like `hybrid`'s."""
+def test_hybrid_is_the_cluttered_pair_with_the_cap_and_its_parts_can_be_replaced(capsys):
+    """`hybrid` (the default) = the shipped cluttered pi_0 / pi_1, the shipped sets and e_p capped at
+    the training range of its starts (6 m); `hybrid-one-obstacle` the pair trained on the paper's one
+    obstacle; the old name `hybrid-clutter` is refused with the new one."""
     from multihyrl.config import PAPER
     from multihyrl.experiments import make_controller
 
-    clutter, spelled = make_controller("hybrid-clutter"), make_controller(
-        f"hybrid:pi0={ROOT / 'clutter' / 'pi0' / 'agent.npz'},pi1={ROOT / 'clutter' / 'pi1' / 'agent.npz'},e_p_cap=6")
-    assert clutter.e_p_cap == spelled.e_p_cap == PAPER.start_setpoint_max
-    for a, b in zip(jax.tree.leaves((clutter.pi0, clutter.pi1, clutter.sets.labels)),
+    pi0, pi1 = (ROOT / "clutter" / f"pi{q}" / "agent.npz" for q in (0, 1))
+    default, spelled = make_controller("hybrid"), make_controller(f"hybrid-one-obstacle:pi0={pi0},pi1={pi1},e_p_cap=6")
+    assert default.e_p_cap == spelled.e_p_cap == PAPER.start_setpoint_max
+    for a, b in zip(jax.tree.leaves((default.pi0, default.pi1, default.sets.labels)),
                     jax.tree.leaves((spelled.pi0, spelled.pi1, spelled.sets.labels))):
         np.testing.assert_array_equal(a, b)
-    shipped = make_controller("hybrid")
-    assert not np.array_equal(jax.tree.leaves(clutter.pi0)[0], jax.tree.leaves(shipped.pi0)[0])
-    assert make_controller("hybrid-clutter:e_p_cap=0,turn_band=0").e_p_cap == 0.0
+    one_obstacle = make_controller("hybrid-one-obstacle")
+    assert one_obstacle.e_p_cap == 0.0
+    assert not np.array_equal(jax.tree.leaves(default.pi0)[0], jax.tree.leaves(one_obstacle.pi0)[0])
+    assert make_controller("hybrid:e_p_cap=0,turn_band=0").e_p_cap == 0.0
     from multihyrl.robustness import band_of  # the robustness grid certifies the band of any MultiHyRL agent
 
-    assert band_of("hybrid-clutter:band=0.5") == band_of("authors-hybrid:band=0.5") == 0.5 and band_of("normal") == 0
-    assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid-clutter:pi3=x", "--ics", "circle:7:4"]) == 2
+    assert band_of("hybrid:band=0.5") == band_of("authors-hybrid:band=0.5") == 0.5 and band_of("normal") == 0
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid:pi3=x", "--ics", "circle:7:4"]) == 2
+    capsys.readouterr()
+    assert main(["evaluate", "--layout", "paper-4", "--agent", "hybrid-clutter", "--ics", "circle:7:4"]) == 2
+    assert "'hybrid-clutter' is now called 'hybrid'" in capsys.readouterr().err
 
 
 def test_select_ranks_pairs_by_their_failures(tmp_path):

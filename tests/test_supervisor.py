@@ -213,8 +213,8 @@ def test_the_cap_changes_the_policies_input_and_nothing_within_it():
     from multihyrl.sim.simulate import perceive
 
     layout = layouts.load("paper-4")
-    plain = make_controller("hybrid")
-    capped = make_controller("hybrid:e_p_cap=6")
+    plain = make_controller("hybrid:e_p_cap=0")
+    capped = make_controller("hybrid")  # the default caps e_p at 6 m
     assert capped.e_p_cap == 6.0 and plain.e_p_cap == 0.0
     setpoint = jnp.zeros(2, jnp.float32)
     heading = jnp.asarray([0.3, 2.0, -2.5], jnp.float32)

@@ -23,7 +23,7 @@ AGENTS = {
     "normal-noise": ROOT / "normal-noise" / "agent.npz",
     "pi0": ROOT / "pi0" / "agent.npz",
     "pi1": ROOT / "pi1" / "agent.npz",
-    # pi_0 / pi_1 trained among partner obstacles (`hybrid-clutter`; docs/ARTIFACTS.md)
+    # pi_0 / pi_1 trained among partner obstacles (the default `hybrid`'s; docs/ARTIFACTS.md)
     "clutter-pi0": ROOT / "clutter" / "pi0" / "agent.npz",
     "clutter-pi1": ROOT / "clutter" / "pi1" / "agent.npz",
 }

@@ -22,21 +22,24 @@ from .sim.evaluate import switch_counts
 from .sim.ics import for_layout
 
 HYBRID_FAMILIES = {
-    "hybrid": {"pi0": "pi0", "pi1": "pi1", "sets": None},
-    "authors-hybrid": {"pi0": "authors-pi0", "pi1": "authors-pi1", "sets": "authors"},
     # e_p capped at the farthest training start from p* (EnvConfig.start_setpoint_max, docs/METHOD.md §10.2)
-    "hybrid-clutter": {"pi0": "clutter-pi0", "pi1": "clutter-pi1", "sets": None,
-                       "e_p_cap": f"{PAPER.start_setpoint_max:g}"},
+    "hybrid": {"pi0": "clutter-pi0", "pi1": "clutter-pi1", "sets": None,
+               "e_p_cap": f"{PAPER.start_setpoint_max:g}"},
+    "hybrid-one-obstacle": {"pi0": "pi0", "pi1": "pi1", "sets": None},
+    "authors-hybrid": {"pi0": "authors-pi0", "pi1": "authors-pi1", "sets": "authors"},
 }
 """The shipped MultiHyRL agents by name and the parts each starts from (`make_controller`):
-`hybrid` the package default (this project's pi_0, pi_1 and sets), `authors-hybrid` the authors',
-`hybrid-clutter` the pair trained among partner obstacles, with e_p capped at its training range
-(docs/ARTIFACTS.md; docs/RESULTS.md, "hybrid-clutter")."""
+`hybrid` the package default (pi_0 / pi_1 trained among partner obstacles, this project's sets,
+e_p capped at the training range), `hybrid-one-obstacle` the default before it (pi_0 / pi_1 trained
+on the paper's one-obstacle task), `authors-hybrid` the authors' (docs/ARTIFACTS.md; docs/RESULTS.md)."""
+
+RENAMED = {"hybrid-clutter": "hybrid"}
+"""Agent names that changed, old -> new: an old name is refused with its new one."""
 
 
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), or a MultiHyRL agent of
-    `HYBRID_FAMILIES` (`hybrid`, `authors-hybrid`, `hybrid-clutter`: pi_0, pi_1 and sets under the
+    `HYBRID_FAMILIES` (`hybrid`, `hybrid-one-obstacle`, `authors-hybrid`: pi_0, pi_1 and sets under the
     supervisor of Sec. 4.5), optionally with parts replaced:
     `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA,turn_band=RAD,e_p_cap=M`
     (agent names or files, `sets=authors` for the authors' sets, the jump map variant of
@@ -49,6 +52,8 @@ def make_controller(agent: str):
     from .parsing import number
 
     family = agent.partition(":")[0]
+    if family in RENAMED:
+        raise MultiHyRLError(f"--agent {agent}: '{family}' is now called '{RENAMED[family]}' (CHANGELOG.md)")
     if family in HYBRID_FAMILIES:
         parts = {"jump": "eq11", "hysteresis": "on", "band": "0", "turn_band": str(TURN_BAND),
                  "e_p_cap": str(E_P_CAP), **HYBRID_FAMILIES[family]}

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 from . import __version__
 from .config import PAPER, EnvConfig, config_from_dict
 from .errors import MultiHyRLError
+from .experiments import HYBRID_FAMILIES
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
 from .hybrid.policies import FAR_START_HEADINGS, Clutter, Pursuit, Sway
@@ -268,9 +269,8 @@ class Context:
             extra = name.partition(":")[2]
             pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1 else final_pi(self, q, self.cfg.seed + q)
                   for q in (0, 1)}
-            return (f"hybrid:pi0={pi[0] / 'agent.npz'},pi1={pi[1] / 'agent.npz'},"
-                    f"sets={self.dir('partition') / 'sets.npz'}" + (f",{extra}" if extra else "")
-                    + _supervisor_of(self.cfg))
+            return _own_hybrid(self.cfg, pi[0] / "agent.npz", pi[1] / "agent.npz", self.dir("partition") / "sets.npz",
+                               extra)
         raise ValueError(name)
 
 
@@ -419,8 +419,8 @@ def run_select(ctx: Context) -> None:
     pairs = [(s0, s1) for s0 in pi_seeds(ctx.cfg, 0) for s1 in pi_seeds(ctx.cfg, 1)]
 
     def agent(pair: tuple[int, int]) -> str:
-        return (f"hybrid:pi0={final_pi(ctx, 0, pair[0]) / 'agent.npz'},pi1={final_pi(ctx, 1, pair[1]) / 'agent.npz'},"
-                f"sets={sets}" + _supervisor_of(ctx.cfg))
+        return _own_hybrid(ctx.cfg, final_pi(ctx, 0, pair[0]) / "agent.npz", final_pi(ctx, 1, pair[1]) / "agent.npz",
+                           sets)
 
     harnesses = {"facing": sel.layouts, **({"away": dataclasses.replace(sel.layouts, ics=sel.away_ics)}
                                             if sel.away_ics else {})}  # "facing" first: the rule reads it
@@ -533,7 +533,7 @@ def run_pi_curve(ctx: Context) -> None:
         return ctx.dir(f"pi{q}") / ("agent.npz" if final else f"snapshots/agent-u{u:05d}.npz")
 
     def agent(pair: tuple[int, int]) -> str:
-        return f"hybrid:pi0={policy(0, pair[0])},pi1={policy(1, pair[1])},sets={sets}" + _supervisor_of(ctx.cfg)
+        return _own_hybrid(ctx.cfg, policy(0, pair[0]), policy(1, pair[1]), sets)
 
     pairs = snapshot_pairs(ctx)
     compare = _compare_of(ctx.cfg)
@@ -579,7 +579,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("fig3", ("normal",), lambda c: (c.seed, c.env, c.experiments.fig3, *_starts_key(c)), run_fig3,
           run_fig3.__doc__),
     Stage("fig6", ("normal", "partition", "pi0", "pi1", "select"),
-          lambda c: (c.env, c.experiments.fig6_seeds, _compare_of(c), _supervisor_key(c), *_starts_key(c)), run_fig6,
+          lambda c: (c.env, c.experiments.fig6_seeds, _compare_key(c), _supervisor_key(c), *_starts_key(c)), run_fig6,
           run_fig6.__doc__),
     Stage("fig9", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.fig9, _supervisor_key(c), *_starts_key(c)), run_fig9,
@@ -588,16 +588,16 @@ STAGES: tuple[Stage, ...] = (
                                                           c.experiments.fig8_gif_fps, _supervisor_key(c)),
           run_fig8, run_fig8.__doc__),
     Stage("random_layouts", ("partition", "pi0", "pi1", "select"),
-          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_of(c), _supervisor_key(c)),
+          lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_key(c), _supervisor_key(c)),
           run_random_layouts,
           run_random_layouts.__doc__),
     Stage("pi_curve", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates,
-                     _compare_of(c), _supervisor_key(c)), run_pi_curve,
+                     _compare_key(c), _supervisor_key(c)), run_pi_curve,
           run_pi_curve.__doc__),
     Stage("robustness", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.robustness_layouts, c.experiments.robustness_attacks,
-                     c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_of(c),
+                     c.experiments.robustness_budgets, c.experiments.robustness_ics, _compare_key(c),
                      _supervisor_key(c)),
           run_robustness, run_robustness.__doc__),
 )
@@ -632,17 +632,32 @@ def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
     MultiHyRL ones with the configured supervisor options (`_supervisor_of`)."""
     if cfg.env != PAPER:
         return ()
-    return tuple(name + (_supervisor_of(cfg).replace(",", ":", 1) if name in ("hybrid", "authors-hybrid") else "")
+    return tuple(name + (_supervisor_of(cfg).replace(",", ":", 1) if name in HYBRID_FAMILIES else "")
                  for name in cfg.experiments.compare)
 
 
-def _supervisor_of(cfg: ReproduceConfig) -> str:
+def _compare_key(cfg: ReproduceConfig) -> tuple:
+    """The compared agents in an evaluation stage's key: each spec with the shipped parts its family
+    stands for, so that a stage runs again when a name comes to stand for other parts."""
+    return tuple((spec, sorted(HYBRID_FAMILIES.get(spec.partition(":")[0], {}).items())) for spec in _compare_of(cfg))
+
+
+def _own_hybrid(cfg: ReproduceConfig, pi0, pi1, sets, extra: str = "") -> str:
+    """The `--agent` spec of a MultiHyRL made of the pipeline's own pi_0, pi_1 and sets under the
+    configured supervisor: every option that differs from the `hybrid` family's (which the spec
+    would otherwise take, e.g. its e_p cap) is spelled out."""
+    return f"hybrid:pi0={pi0},pi1={pi1},sets={sets}" + (f",{extra}" if extra else "") + _supervisor_of(cfg, "hybrid")
+
+
+def _supervisor_of(cfg: ReproduceConfig, family: str | None = None) -> str:
     """The agent-spec parts `,turn_band=RAD,e_p_cap=METRES` of the configured supervisor options
-    ("" for one at the package default, which the specs then take; the stages' keys hold the values
-    either way, `_supervisor_key`)."""
+    that differ from the package's defaults, or from an agent family's (`HYBRID_FAMILIES`) when
+    given ("" when none differs; the stages' keys hold the values either way, `_supervisor_key`)."""
     x = cfg.experiments
-    return ((f",turn_band={x.turn_band:g}" if x.turn_band != TURN_BAND else "")
-            + (f",e_p_cap={x.e_p_cap:g}" if x.e_p_cap != E_P_CAP else ""))
+    defaults = {"turn_band": TURN_BAND, "e_p_cap": E_P_CAP,
+                **{k: float(v) for k, v in HYBRID_FAMILIES.get(family, {}).items() if k in ("turn_band", "e_p_cap")}}
+    return ((f",turn_band={x.turn_band:g}" if x.turn_band != defaults["turn_band"] else "")
+            + (f",e_p_cap={x.e_p_cap:g}" if x.e_p_cap != defaults["e_p_cap"] else ""))
 
 
 def _supervisor_key(cfg: ReproduceConfig):
