@@ -222,8 +222,9 @@ def test_agent_and_layout_names_do_not_cost_a_compile():
 
 def test_hybrid_variants_share_one_compile():
     """The focus rule's band and the hysteresis flag are data, and `evaluate` reduces the sets to
-    what a simulation reads: MultiHyRL, its band rule, its ablation and the authors' sets (whose
-    partition differs only in build-only constants) run one compiled simulation, and still differ."""
+    what a simulation reads: MultiHyRL, its band rule, its ablation and the authors' agent (whose
+    sets' partition differs only in build-only constants; with the default's e_p cap, a compile-time
+    constant) run one compiled simulation, and still differ."""
     from multihyrl.experiments import make_controller
     from multihyrl.hybrid.supervisor import HybridController
 
@@ -231,13 +232,13 @@ def test_hybrid_variants_share_one_compile():
     cfg = SimConfig(horizon=200)
     starts = np.array([[-6.0, 0.5, 0.0], [-5.0, -1.0, 0.3]], np.float32)
     runs = {}
-    for spec in ("hybrid", "hybrid:band=0.85", "hybrid:hysteresis=off", "authors-hybrid"):
+    for spec in ("hybrid", "hybrid:band=0.85", "hybrid:hysteresis=off", "authors-hybrid:e_p_cap=6"):
         runs[spec] = evaluate(make_controller(spec), layout, [SquareWave(0.2, 0.0)], starts, cfg=cfg)
         if spec == "hybrid":
             size = _simulate_jit._cache_size()
     assert _simulate_jit._cache_size() == size
     final = {spec: np.asarray(ev.raw.final_position) for spec, ev in runs.items()}
-    assert not np.array_equal(final["hybrid"], final["authors-hybrid"])
+    assert not np.array_equal(final["hybrid"], final["authors-hybrid:e_p_cap=6"])
     assert not np.array_equal(final["hybrid"], final["hybrid:hysteresis=off"])
     lam = {spec: np.asarray(ev.raw.stats["lambda_switches"]) for spec, ev in runs.items()}
     assert not (np.array_equal(final["hybrid"], final["hybrid:band=0.85"]) and np.array_equal(lam["hybrid"],
