@@ -125,10 +125,10 @@ def test_select_ranks_pairs_by_their_failures(tmp_path):
 
 def test_critical_points_cli(tmp_path):
     out = tmp_path / "cp.npz"
-    assert main(["critical-points", "--agent", "authors-normal", "--iterations", "1", "--out", str(out),
+    assert main(["critical-points", "--agent", "authors-normal", "--iterations", "1", "--grid", "8", "--out", str(out),
                  "--no-progress"]) == 0
     info = json.loads(out.with_suffix(".json").read_text())
-    assert info["agent"] == "authors-normal" and len(info["history"]) == 1
+    assert info["agent"] == "authors-normal" and len(info["history"]) == 1 and info["config"]["grid"] == 8
     with np.load(out) as d:
         cp = d["critical_points"]
     assert len(cp) > 0 and np.all(cp[:, 0] < -2.0)  # in front of the obstacle at (-2, 0)

@@ -127,37 +127,53 @@ def test_pi_curve_draws_the_compare_agents_on_the_same_episodes(quick, tmp_path)
 
 
 def test_fine_tunes_train_pi_q_further_from_the_base_runs_weights_and_make_the_pipelines_hybrid(quick, tmp_path):
-    """`HybridTraining.fine_tunes`: each a `train hybrid` run from the previous run's final weights
-    in `piQ/tune-K/`, with its episode distribution and seed offset in the sidecar; MultiHyRL then
-    uses the last one's weights; a rerun is cached; the base run is not trained again."""
+    """`HybridTraining.fine_tunes` (the fixture's: two per pi_q, as by default): each a `train hybrid` run
+    from the previous run's final weights in `piQ/tune-K/`, with its episode distribution and seed offset
+    in the sidecar; MultiHyRL then uses the last one's weights. Other fine-tunes continue the base run
+    (not trained again): a changed one and those after it train again, the others resume at their end;
+    none drops the tune folders; a rerun is cached."""
     import shutil
 
-    from multihyrl.hybrid.policies import Pursuit
     from multihyrl.learning.checkpoint import read_sidecar
+    from multihyrl.learning.train import read_curve
 
+    for q in (0, 1):
+        base = read_sidecar(quick / f"pi{q}" / "agent.npz")
+        first, second = (read_sidecar(quick / f"pi{q}" / f"tune-{k}" / "agent.npz") for k in (1, 2))
+        assert first["init_sha256"] == base["params_sha256"] and second["init_sha256"] == first["params_sha256"]
+        assert (first["seed"], second["seed"]) == (q + 40, q + 50) and second["pursuit"]["fraction"] == 0.5
+        assert (second["far_start_fraction"], second["far_start_heading"]) == (0.25, "away") and second["steps"] == 512
+    assert R.Context(R.QUICK, quick).agent("hybrid").startswith(
+        f"hybrid:pi0={quick / 'pi0' / 'tune-2' / 'agent.npz'},pi1={quick / 'pi1' / 'tune-2' / 'agent.npz'},")
     copy = tmp_path / "tuned"
     shutil.copytree(quick, copy)
-    # one episode distribution for both (one compiled update), pi_1 without fine-tunes
-    tunes = tuple(R.FineTune(steps=512, seed_offset=k, pursuit=Pursuit(fraction=0.5), far_start_fraction=0.25,
-                             far_start_heading="away") for k in (40, 50))
-    cfg = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(R.QUICK.pi0, fine_tunes=tunes))
-    base = read_sidecar(copy / "pi0" / "agent.npz")
-    result = R.reproduce(copy, cfg, until="pi1", progress=False, log=_quiet)
-    assert _ran(result) == ["pi0"]
-    assert read_sidecar(copy / "pi0" / "agent.npz")["params_sha256"] == base["params_sha256"]  # not retrained
-    first, second = (read_sidecar(copy / "pi0" / f"tune-{k}" / "agent.npz") for k in (1, 2))
-    assert first["init_sha256"] == base["params_sha256"] and second["init_sha256"] == first["params_sha256"]
-    assert (first["seed"], second["seed"]) == (40, 50) and second["pursuit"]["fraction"] == 0.5
-    assert (second["far_start_fraction"], second["far_start_heading"]) == (0.25, "away") and second["steps"] == 512
-    ctx = R.Context(cfg, copy)
-    assert ctx.agent("hybrid").startswith(f"hybrid:pi0={copy / 'pi0' / 'tune-2' / 'agent.npz'},"
-                                          f"pi1={copy / 'pi1' / 'agent.npz'},")
-    assert _ran(R.reproduce(copy, cfg, until="pi1", progress=False, log=_quiet)) == []
-    # a config file spells them as arrays of tables
+    sha = {(q, k): read_sidecar(copy / f"pi{q}" / k / "agent.npz")["params_sha256"]
+           for q in (0, 1) for k in ("", "tune-1", "tune-2")}
+    tunes = R.QUICK.pi0.fine_tunes
+    other = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(
+        R.QUICK.pi0, fine_tunes=(tunes[0], dataclasses.replace(tunes[1], seed_offset=60))))
+    result = R.reproduce(copy, other, until="pi1", progress=False, log=_quiet)
+    assert _ran(result) == ["pi0"] and result["stages"]["pi0"]["continued_from_update"] == R.QUICK.pi0.ppo.n_updates
+    now = {k: read_sidecar(copy / "pi0" / k / "agent.npz") for k in ("", "tune-1", "tune-2")}
+    assert [now[k]["params_sha256"] == sha[0, k] for k in ("", "tune-1", "tune-2")] == [True, True, False]
+    assert now["tune-2"]["seed"] == 60
+    curve = lambda d: read_curve(d / "pi0" / "tune-1" / "curve.csv")  # noqa: E731
+    assert curve(copy) == curve(quick)  # tune-1 resumed at its end (trained again, its wall times would differ)
+    assert _ran(R.reproduce(copy, other, until="pi1", progress=False, log=_quiet)) == []
+    none = dataclasses.replace(R.QUICK, pi0=dataclasses.replace(R.QUICK.pi0, fine_tunes=()),
+                               pi1=dataclasses.replace(R.QUICK.pi1, fine_tunes=()))
+    assert _ran(R.reproduce(copy, none, until="pi1", progress=False, log=_quiet)) == ["pi0", "pi1"]
+    assert not list(copy.glob("pi*/tune-*")) and all(
+        read_sidecar(copy / f"pi{q}" / "agent.npz")["params_sha256"] == sha[q, ""] for q in (0, 1))
+    assert R.Context(none, copy).agent("hybrid").startswith(
+        f"hybrid:pi0={copy / 'pi0' / 'agent.npz'},pi1={copy / 'pi1' / 'agent.npz'},")
+    # a config file spells them as arrays of tables, or none as an empty array
     path = tmp_path / "tunes.toml"
     path.write_text('[[pi0.fine_tunes]]\nsteps = 512\nseed_offset = 40\npursuit = {fraction = 0.5}\n'
-                    'far_start_fraction = 0.25\nfar_start_heading = "away"\n')
-    assert R.load_config(path, quick=True).pi0.fine_tunes == tunes[:1]
+                    'far_start_fraction = 0.25\nfar_start_heading = "away"\n[pi1]\nfine_tunes = []\n')
+    loaded = R.load_config(path, quick=True)
+    assert (loaded.pi0.fine_tunes, loaded.pi1.fine_tunes) == (tunes[:1], ())
+    assert R.ReproduceConfig().pi0.fine_tunes == R.SHIPPED_FINE_TUNES == R.ReproduceConfig().pi1.fine_tunes
 
 
 def test_a_fine_tunes_sway_is_read_from_a_config_file_and_keyed_only_when_it_sways(tmp_path):
@@ -219,19 +235,22 @@ def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_onl
     of the compare agents, and in the keys of the stages that evaluate them, not of the trainings."""
     from multihyrl.experiments import make_controller
 
-    banded = dataclasses.replace(R.QUICK, experiments=dataclasses.replace(R.QUICK.experiments, turn_band=0.25))
+    assert R.QUICK.experiments.e_p_cap == R.ReproduceConfig().experiments.e_p_cap == 6.0  # the default `hybrid`'s
+    banded = dataclasses.replace(R.QUICK, experiments=dataclasses.replace(R.QUICK.experiments, turn_band=0.25,
+                                                                          e_p_cap=0.0))
     ctx = R.Context(banded, Path("run"))
     # the pipeline's own MultiHyRL spells out its cap (0) where the `hybrid` family's default (6 m) differs
     assert ctx.agent("hybrid").endswith(",turn_band=0.25,e_p_cap=0")
     assert ctx.agent("hybrid:hysteresis=off").endswith("hysteresis=off,turn_band=0.25,e_p_cap=0")
     compared = dataclasses.replace(banded, experiments=dataclasses.replace(
         banded.experiments, compare=("hybrid", "authors-hybrid", "normal")))
-    assert R._compare_of(compared) == ("hybrid:turn_band=0.25", "authors-hybrid:turn_band=0.25", "normal")
+    # so do the compared agents, each against its own family's defaults
+    assert R._compare_of(compared) == ("hybrid:turn_band=0.25,e_p_cap=0", "authors-hybrid:turn_band=0.25", "normal")
     assert make_controller("authors-hybrid:turn_band=0.25").turn_band == 0.25
     capped = dataclasses.replace(banded, experiments=dataclasses.replace(banded.experiments, e_p_cap=6.0))
     assert R.Context(capped, Path("run")).agent("hybrid").endswith(",turn_band=0.25")  # the family's cap
     capped_compared = dataclasses.replace(compared, experiments=dataclasses.replace(compared.experiments, e_p_cap=6.0))
-    assert R._compare_of(capped_compared)[0] == "hybrid:turn_band=0.25,e_p_cap=6"
+    assert R._compare_of(capped_compared)[:2] == ("hybrid:turn_band=0.25", "authors-hybrid:turn_band=0.25,e_p_cap=6")
     stage = {s.name: s for s in R.STAGES}
     for name in ("pi0", "critical"):
         assert R.stage_key(stage[name], R.QUICK, {}) == R.stage_key(stage[name], banded, {}) \
@@ -286,10 +305,10 @@ def test_select_scores_every_pair_and_hands_the_chosen_one_downstream(quick, tmp
         layouts=R.RandomLayoutsConfig(n_layouts=1, first_seed=6001, ics="circle:7:2"),
         away_ics="circle:7:2:0:3.141592653589793"))
     ctx = R.Context(cfg, copy, progress=False)
-    for q, seed in ((0, 2), (1, 3)):
-        R.pi_dir(ctx, q, seed).mkdir()
+    for q, seed in ((0, 2), (1, 3)):  # the final weights (the last fine-tune's) of the first seed
+        R.final_pi(ctx, q, seed).mkdir(parents=True)
         for name in ("agent.npz", "agent.json"):
-            shutil.copy2(copy / f"pi{q}" / name, R.pi_dir(ctx, q, seed) / name)
+            shutil.copy2(R.final_pi(ctx, q, q) / name, R.final_pi(ctx, q, seed) / name)
     ctx.dir("select").mkdir()
     R.run_select(ctx)
     doc = json.loads((copy / "select" / "selection.json").read_text())
@@ -297,7 +316,8 @@ def test_select_scores_every_pair_and_hands_the_chosen_one_downstream(quick, tmp
     assert all(r["facing_failures"] + r["away_failures"] == r["failures"] for r in doc["rows"])
     assert doc["chosen"] == R.selection_rule(doc["rows"])
     for q, key in ((0, "pi0_seed"), (1, "pi1_seed")):
-        assert sha(copy / "select" / f"pi{q}" / "agent.npz") == sha(R.pi_dir(ctx, q, doc["chosen"][key]) / "agent.npz")
+        chosen = R.final_pi(ctx, q, doc["chosen"][key]) / "agent.npz"
+        assert sha(copy / "select" / f"pi{q}" / "agent.npz") == sha(chosen)
     assert ctx.agent("hybrid").startswith(f"hybrid:pi0={copy / 'select' / 'pi0' / 'agent.npz'},")
     names = lambda cfg, until=None: [[s.name for s in b] for b in R._batches(cfg, until)]  # noqa: E731
     groups = names(R.QUICK)
@@ -311,7 +331,8 @@ def test_select_scores_every_pair_and_hands_the_chosen_one_downstream(quick, tmp
 
 
 def test_trainings_side_by_side_give_what_they_give_in_turn(quick, tmp_path):
-    """The fixture trained pi0 and pi1 in two threads; one after the other gives the same bits."""
+    """The fixture trained pi0 and pi1 in two threads; one after the other gives the same bits (the base
+    runs; their fine-tunes are trained the same way)."""
     import shutil
 
     from multihyrl.learning.checkpoint import read_sidecar
@@ -320,9 +341,10 @@ def test_trainings_side_by_side_give_what_they_give_in_turn(quick, tmp_path):
     shutil.copytree(quick, copy)
     for q in ("pi0", "pi1"):
         assert json.loads((quick / q / "stage.json").read_text())["side_by_side"] == [{"pi0": "pi1", "pi1": "pi0"}[q]]
+    in_turn = dataclasses.replace(R.QUICK, side_by_side=1, pi0=dataclasses.replace(R.QUICK.pi0, fine_tunes=()),
+                                  pi1=dataclasses.replace(R.QUICK.pi1, fine_tunes=()))
     for q in ("pi0", "pi1"):
-        result = R.reproduce(copy, dataclasses.replace(R.QUICK, side_by_side=1), start_from=q, until="pi1",
-                             progress=False, log=_quiet)
+        result = R.reproduce(copy, in_turn, start_from=q, until=q, progress=False, log=_quiet)
         assert _ran(result) == [q] and "side_by_side" not in result["stages"][q]
         sha = [read_sidecar(d / q / "agent.npz")["params_sha256"] for d in (copy, quick)]
         assert sha[0] == sha[1]
@@ -417,8 +439,10 @@ def test_export_copies_the_report_with_everything_it_links_to(quick, tmp_path):
     for path in linked:  # every link of the copy resolves inside the copy
         assert (dest / path.relative_to(quick.resolve())).is_file()
     chosen = [name for name in EXPORTED_ARTEFACTS if name.startswith("select/")]  # only with pi_seeds > 1
-    for name in ("report.md", "config.json", "provenance.json", *set(EXPORTED_ARTEFACTS) - set(chosen)):
+    tunes = [f"pi{q}/tune-{k}/agent.{x}" for q in (0, 1) for k in (1, 2) for x in ("npz", "json")]  # MultiHyRL's
+    for name in ("report.md", "config.json", "provenance.json", *set(EXPORTED_ARTEFACTS) - set(chosen), *tunes):
         assert (dest / name).read_bytes() == (quick / name).read_bytes()
+    assert "pi0/tune-2/curve.png" in (quick / "report.md").read_text()
     assert chosen and not any((dest / name).exists() for name in chosen)
     assert not list(dest.rglob("checkpoint"))
     with pytest.raises(FileNotFoundError, match="no report"):

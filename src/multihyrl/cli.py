@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 from .errors import MultiHyRLError, TrainingInterrupted
-from .parsing import FRACTION, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers
+from .parsing import FRACTION, GRID_SIDE, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers
 
 CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
 
@@ -506,7 +506,8 @@ def cmd_critical_points(args) -> None:
     from .hybrid.critical import CriticalConfig, find_critical_points, save_critical_points
     from .plots import plot_critical_points
 
-    cfg = CriticalConfig() if args.iterations is None else CriticalConfig(n_it=args.iterations)
+    cfg = CriticalConfig()
+    cfg = cfg.replace(n_it=args.iterations or cfg.n_it, grid=args.grid or cfg.grid)
     result = find_critical_points(load_policy(args.agent), cfg, seed=args.seed, progress=not args.no_progress)
     result["agent"] = str(args.agent)
     path = save_critical_points(result, args.out, agent=args.agent)
@@ -814,6 +815,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agent", default="normal", help="the agent whose critical points (default normal)")
     p.add_argument("--out", default="out/critical_points.npz", metavar="FILE", help="default out/critical_points.npz")
     p.add_argument("--iterations", type=POSITIVE_INT, help="n_it (default 20, docs/METHOD.md §6)")
+    p.add_argument("--grid", type=GRID_SIDE, metavar="N",
+                   help="points per side of the first iteration's grid (default 20, docs/METHOD.md §6; 2 or more)")
     p.set_defaults(func=cmd_critical_points)
     p = sub.add_parser("partition", help="build the extended overlapping sets from critical points (Sec. 4.3)",
                        parents=[o["progress"]])

@@ -55,6 +55,7 @@ def arg_type(what: str, **limits):
 
 
 POSITIVE_INT = arg_type("a positive integer", integer=True, minimum=1)
+GRID_SIDE = arg_type("an integer of at least 2 (points per side of a grid)", integer=True, minimum=2)
 NONNEGATIVE_INT = arg_type("a non-negative integer", integer=True, minimum=0)
 POSITIVE = arg_type("a positive number", minimum=0.0, exclusive=True)
 NONNEGATIVE = arg_type("a number >= 0", minimum=0.0)

@@ -79,6 +79,16 @@ class FineTune:
             raise ValueError(f"a fine-tune's obstacle_margin must be a finite number >= 0, got {self.obstacle_margin}")
 
 
+SHIPPED_FINE_TUNES = (
+    FineTune(steps=1_507_328, seed_offset=40, pursuit=Pursuit(fraction=0.5, max_speed=0.8)),
+    FineTune(steps=1_507_328, seed_offset=50, pursuit=Pursuit(fraction=0.5, max_speed=0.8),
+             far_start_fraction=0.25, far_start_heading="away"),
+)
+"""The two fine-tunes of the default `hybrid`'s pi_q (docs/ARTIFACTS.md): 92 PPO updates with p* moving
+in half of the episodes (docs/METHOD.md §12.5), then 92 more with a quarter of the starts far from p*
+and turned away from it (§12.4)."""
+
+
 @dataclass(frozen=True)
 class HybridTraining:
     """How one pi_q is trained (Sec. 4.4, docs/METHOD.md §12): PPO from a fresh init on the
@@ -91,7 +101,8 @@ class HybridTraining:
     critical_start_fraction: float = 0.0
     clutter: Clutter = field(default_factory=lambda: Clutter(max_partners=3))
     snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`, read by pi_curve; 0: none)
-    fine_tunes: tuple[FineTune, ...] = ()  # then these, in turn, each from the last's weights (`DIR/piQ/tune-K/`)
+    # then these, in turn, each from the last's weights (`DIR/piQ/tune-K/`); () for the base run alone
+    fine_tunes: tuple[FineTune, ...] = field(default_factory=lambda: SHIPPED_FINE_TUNES)
 
 
 @dataclass(frozen=True)
@@ -137,7 +148,8 @@ class ExperimentsConfig:
     robustness_ics: str = "circle:7:20"
     compare: tuple[str, ...] = ("hybrid", "authors-hybrid")
     turn_band: float = TURN_BAND  # radians: every MultiHyRL agent's turn band (docs/METHOD.md §10.1; 0: the paper's)
-    e_p_cap: float = E_P_CAP  # metres: every MultiHyRL agent's distance cap (docs/METHOD.md §10.2; 0: off)
+    # metres: every MultiHyRL agent's distance cap (docs/METHOD.md §10.2; 0: off), by default the default `hybrid`'s
+    e_p_cap: float = float(HYBRID_FAMILIES["hybrid"]["e_p_cap"])
 
 
 @dataclass(frozen=True)
@@ -168,11 +180,19 @@ def _tiny_ppo() -> PPOConfig:
     return PPOConfig(n_envs=4, n_steps=128, minibatch_size=128, n_epochs=2, total_steps=2 * 4 * 128)
 
 
+def _tiny_fine_tunes() -> tuple[FineTune, ...]:
+    """Two one-update fine-tunes, the shape of `SHIPPED_FINE_TUNES` with one episode distribution (so
+    one compiled update per pi_q)."""
+    return tuple(FineTune(steps=512, seed_offset=k, pursuit=Pursuit(fraction=0.5), far_start_fraction=0.25,
+                          far_start_heading="away") for k in (40, 50))
+
+
 QUICK = ReproduceConfig(
     checkpoint_every=1, normal=_tiny_ppo().replace(total_steps=6 * 4 * 128), check_episodes=16,
     critical=CriticalConfig(grid=6, n_rp=2, horizon_steps=40, n_it=2, n_cp=12),
     partition=PartitionConfig(grid=80, dilation_angles=24, cache_resolution=0.05),
-    pi0=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1), pi1=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1),
+    pi0=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1, fine_tunes=_tiny_fine_tunes()),
+    pi1=HybridTraining(ppo=_tiny_ppo(), snapshot_every=1, fine_tunes=_tiny_fine_tunes()),
     experiments=ExperimentsConfig(
         paper_ics="circle:7:4", fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
         random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
@@ -358,22 +378,32 @@ def _run_pi(ctx: Context, q: int) -> None:
         for k, tune in enumerate(training.fine_tunes):
             _fine_tune(ctx, q, training, tune, cfg, seed, pi_dir(ctx, q, seed) / (f"tune-{k}" if k else ""),
                        pi_dir(ctx, q, seed) / f"tune-{k + 1}", loaded, meta)
+        _drop_fine_tunes_beyond(pi_dir(ctx, q, seed), len(training.fine_tunes))
+
+
+def _drop_fine_tunes_beyond(here: Path, kept: int) -> None:
+    """Remove `here/tune-K/` for K > `kept`: fine-tunes of an earlier configuration of a continued run."""
+    for tune in here.glob("tune-*"):
+        k = tune.name.removeprefix("tune-")
+        if k.isdigit() and int(k) > kept:
+            shutil.rmtree(tune)
 
 
 def _fine_tune(ctx: Context, q: int, training: HybridTraining, tune: FineTune, cfg: PPOConfig, seed: int,
                previous: Path, here: Path, sets, meta: dict) -> None:
     """One `FineTune` of pi_q into `here`, from the final weights in `previous`. A run left in `here`
-    from other weights (a base run since continued) is started over, never resumed."""
+    from other weights (a base run since continued) or with other settings is started over, never
+    resumed (`here/init.json` records both)."""
     from .hybrid.policies import set_task
     from .learning.checkpoint import load_agent, read_sidecar
 
     init_params, _ = load_agent(previous / "agent.npz")
     init_sha256 = read_sidecar(previous / "agent.npz")["params_sha256"]
-    marker = here / "init.json"
-    if here.exists() and (not marker.exists() or json.loads(marker.read_text()).get("init_sha256") != init_sha256):
+    marker, started = here / "init.json", {"init_sha256": init_sha256, "fine_tune": _jsonable(dataclasses.asdict(tune))}
+    if here.exists() and {k: _read_json(marker).get(k) for k in started} != started:  # a moved run folder resumes
         shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
-    marker.write_text(json.dumps({"init_from": str(previous / "agent.npz"), "init_sha256": init_sha256}) + "\n")
+    marker.write_text(json.dumps({"init_from": str(previous / "agent.npz"), **started}) + "\n")
     task = set_task(sets, q, cfg.env, layout=ctx.canonical, set_barrier=training.set_barrier,
                     critical_start_fraction=training.critical_start_fraction,
                     clutter=training.clutter, far_start_fraction=tune.far_start_fraction,
@@ -629,10 +659,11 @@ def _seeds_key(cfg: ReproduceConfig) -> tuple[int, ...]:
 
 def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
     """The shipped agents run beside the pipeline's (none with another environment than the paper's),
-    MultiHyRL ones with the configured supervisor options (`_supervisor_of`)."""
+    MultiHyRL ones with the configured supervisor options, spelled where they differ from the family's
+    (`_supervisor_of`)."""
     if cfg.env != PAPER:
         return ()
-    return tuple(name + (_supervisor_of(cfg).replace(",", ":", 1) if name in HYBRID_FAMILIES else "")
+    return tuple(name + (_supervisor_of(cfg, name).replace(",", ":", 1) if name in HYBRID_FAMILIES else "")
                  for name in cfg.experiments.compare)
 
 
@@ -702,21 +733,22 @@ def _jsonable(obj):
     return obj
 
 
-def _without_budget(obj):
-    """`obj` (JSON-like) with every `total_steps` field dropped."""
+def _continued_settings(obj):
+    """`obj` (JSON-like) without what a training run continues across: every PPO budget (`total_steps`)
+    and a pi stage's `fine_tunes` (each fine-tune keeps its settings in its own folder, `_fine_tune`)."""
     if isinstance(obj, dict):
-        return {k: _without_budget(v) for k, v in obj.items() if k != "total_steps"}
+        return {k: _continued_settings(v) for k, v in obj.items() if k not in ("total_steps", "fine_tunes")}
     if isinstance(obj, list):
-        return [_without_budget(v) for v in obj]
+        return [_continued_settings(v) for v in obj]
     return obj
 
 
 def stage_key(stage: Stage, cfg: ReproduceConfig, input_digests: dict[str, str], budget: bool = True) -> str:
     """What a stage's result depends on: its settings, its inputs' outputs, the package version.
-    `budget=False`: the same without the PPO budgets (`total_steps`), the key of a training that
-    a larger budget continues (`run_stage`)."""
+    `budget=False`: the same without the PPO budgets (`total_steps`) and fine-tunes, the key of a
+    training that a larger budget or other fine-tunes continue (`run_stage`)."""
     settings = _jsonable(stage.settings(cfg))
-    body = {"stage": stage.name, "settings": settings if budget else _without_budget(json.loads(
+    body = {"stage": stage.name, "settings": settings if budget else _continued_settings(json.loads(
         json.dumps(settings, default=str))), "inputs": input_digests, "version": __version__}
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
 

@@ -63,6 +63,20 @@ def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = Tru
     return lines
 
 
+def _fine_tunes(out: Path, q: int) -> list[Path]:
+    """pi_q's fine-tune folders `piQ/tune-K/`, in order."""
+    return sorted((p for p in (out / f"pi{q}").glob("tune-*") if p.name[5:].isdigit()), key=lambda p: int(p.name[5:]))
+
+
+def _pi_section(out: Path, q: int) -> list[str]:
+    """pi_q's base run's training curve, then each fine-tune's (whose final weights MultiHyRL uses)."""
+    lines = [_image(out, out / f"pi{q}" / "curve.png", f"pi_{q}'s training curve"), ""]
+    for tune in _fine_tunes(out, q):
+        lines += [f"Fine-tune {tune.name[5:]} (from the weights before it; `{tune.relative_to(out)}/agent.json`):", "",
+                  _image(out, tune / "curve.png", f"pi_{q}'s fine-tune {tune.name[5:]}"), ""]
+    return lines
+
+
 def _selection_rule(out: Path) -> str:
     return (_read(out / "select" / "selection.json") or {}).get("rule", "(no selection.json)")
 
@@ -94,8 +108,8 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
         "check": lambda: [f"`{json.dumps(_read(out / 'check' / 'check.json'))}`", ""],
         "critical": lambda: [_image(out, out / "critical" / "critical_points.png", "critical points"), ""],
         "partition": lambda: [f"`{json.dumps((_read(out / 'partition' / 'sets.json') or {}).get('stats'))}`", ""],
-        "pi0": lambda: [_image(out, out / "pi0" / "curve.png", "pi_0's training curve"), ""],
-        "pi1": lambda: [_image(out, out / "pi1" / "curve.png", "pi_1's training curve"), ""],
+        "pi0": lambda: _pi_section(out, 0),
+        "pi1": lambda: _pi_section(out, 1),
         "select": lambda: [f"The pair among the pi stages' seeds; rule: {_selection_rule(out)}", "",
                            *([(out / "select" / "selection.md").read_text(), ""]
                              if (out / "select" / "selection.md").exists() else [])],
@@ -125,7 +139,8 @@ EXPORTED_ARTEFACTS = ("normal/agent.npz", "normal/agent.json", "critical/critica
                       "critical/critical_points.json", "partition/sets.npz", "partition/sets.json",
                       "pi0/agent.npz", "pi0/agent.json", "pi1/agent.npz", "pi1/agent.json",
                       "select/pi0/agent.npz", "select/pi0/agent.json", "select/pi1/agent.npz", "select/pi1/agent.json")
-"""The run's agents, critical points and sets, copied with its report (`export_report`)."""
+"""The run's agents, critical points and sets, copied with its report (`export_report`), with the
+fine-tunes' agents (`piQ/tune-K/agent.*`)."""
 
 _LINK = re.compile(r"\]\(([^)\s]+)\)")
 
@@ -148,7 +163,7 @@ def linked_files(out: Path, markdown: Path) -> set[Path]:
 
 def export_report(out: str | Path, dest: str | Path) -> list[Path]:
     """Copy `out/report.md`, the files it links to, `config.json`, `provenance.json` and the
-    run's agents and sets (`EXPORTED_ARTEFACTS`) to `dest`, keeping their relative paths (the
+    run's agents and sets (`EXPORTED_ARTEFACTS`, the fine-tunes' agents) to `dest`, keeping their relative paths (the
     links keep working): what `docs/reproduce/` holds. Returns the copied files."""
     out, dest = Path(out), Path(dest)
     report_md = out / "report.md"
@@ -157,6 +172,8 @@ def export_report(out: str | Path, dest: str | Path) -> list[Path]:
     files = {report_md.resolve(), *linked_files(out, report_md)}
     files |= {(out / name).resolve() for name in ("config.json", "provenance.json", *EXPORTED_ARTEFACTS)
               if (out / name).is_file()}
+    files |= {(tune / name).resolve() for q in (0, 1) for tune in _fine_tunes(out, q)
+              for name in ("agent.npz", "agent.json") if (tune / name).is_file()}
     copied = []
     for path in sorted(files):
         target = dest / path.relative_to(out.resolve())
