@@ -381,11 +381,16 @@ def _run_pi(ctx: Context, q: int) -> None:
         _drop_fine_tunes_beyond(pi_dir(ctx, q, seed), len(training.fine_tunes))
 
 
+def fine_tune_dirs(here: Path) -> list[Path]:
+    """A pi stage's fine-tune folders `here/tune-K/`, in order of K."""
+    found = [p for p in here.glob("tune-*") if p.name.removeprefix("tune-").isdigit()]
+    return sorted(found, key=lambda p: int(p.name.removeprefix("tune-")))
+
+
 def _drop_fine_tunes_beyond(here: Path, kept: int) -> None:
     """Remove `here/tune-K/` for K > `kept`: fine-tunes of an earlier configuration of a continued run."""
-    for tune in here.glob("tune-*"):
-        k = tune.name.removeprefix("tune-")
-        if k.isdigit() and int(k) > kept:
+    for tune in fine_tune_dirs(here):
+        if int(tune.name.removeprefix("tune-")) > kept:
             shutil.rmtree(tune)
 
 

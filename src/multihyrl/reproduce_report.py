@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 from . import report
+from .reproduce import fine_tune_dirs
 
 PAPER_CLAIMS = {
     "check": "the normal agent reaches p* from the training starts (Sec. 3.2)",
@@ -63,17 +64,13 @@ def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = Tru
     return lines
 
 
-def _fine_tunes(out: Path, q: int) -> list[Path]:
-    """pi_q's fine-tune folders `piQ/tune-K/`, in order."""
-    return sorted((p for p in (out / f"pi{q}").glob("tune-*") if p.name[5:].isdigit()), key=lambda p: int(p.name[5:]))
-
-
 def _pi_section(out: Path, q: int) -> list[str]:
     """pi_q's base run's training curve, then each fine-tune's (whose final weights MultiHyRL uses)."""
     lines = [_image(out, out / f"pi{q}" / "curve.png", f"pi_{q}'s training curve"), ""]
-    for tune in _fine_tunes(out, q):
-        lines += [f"Fine-tune {tune.name[5:]} (from the weights before it; `{tune.relative_to(out)}/agent.json`):", "",
-                  _image(out, tune / "curve.png", f"pi_{q}'s fine-tune {tune.name[5:]}"), ""]
+    for tune in fine_tune_dirs(out / f"pi{q}"):
+        k = tune.name.removeprefix("tune-")
+        lines += [f"Fine-tune {k} (from the weights before it; `{tune.relative_to(out)}/agent.json`):", "",
+                  _image(out, tune / "curve.png", f"pi_{q}'s fine-tune {k}"), ""]
     return lines
 
 
@@ -172,7 +169,7 @@ def export_report(out: str | Path, dest: str | Path) -> list[Path]:
     files = {report_md.resolve(), *linked_files(out, report_md)}
     files |= {(out / name).resolve() for name in ("config.json", "provenance.json", *EXPORTED_ARTEFACTS)
               if (out / name).is_file()}
-    files |= {(tune / name).resolve() for q in (0, 1) for tune in _fine_tunes(out, q)
+    files |= {(tune / name).resolve() for q in (0, 1) for tune in fine_tune_dirs(out / f"pi{q}")
               for name in ("agent.npz", "agent.json") if (tune / name).is_file()}
     copied = []
     for path in sorted(files):
