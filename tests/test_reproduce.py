@@ -399,6 +399,19 @@ def test_training_stage_killed_with_sigkill_resumes_to_the_same_agent(quick, tmp
     assert resumed["key"] == json.loads((quick / "normal" / "stage.json").read_text())["key"]
 
 
+def test_the_report_counts_continued_trainings_with_the_runs_they_carried_on():
+    """Side by side counts by the longest; `with_continued` adds each continued run's earlier seconds."""
+    from multihyrl.reproduce_report import _continued, stages_wall_time
+
+    tune = {"continued_from_update": 3}
+    records = {"normal": {"seconds": 10.0},
+               "pi0": {"seconds": 5.0, "side_by_side": ["pi1"], **tune, "continued_run_seconds": 20.0},
+               "pi1": {"seconds": 6.0, "side_by_side": ["pi0"], **tune, "continued_run_seconds": 18.0}}
+    assert stages_wall_time(records) == 16.0 and stages_wall_time(records, with_continued=True) == 35.0
+    assert _continued(records["pi0"]) == "update 3 (+20.0 s before)" and _continued(records["normal"]) == ""
+    assert _continued({"continued_from_update": 7}) == "update 7"
+
+
 def test_a_resumed_stage_counts_its_earlier_parts(tmp_path):
     """`earlier_parts_seconds`: the parts before the last as counted, plus the last from its start to
     the newest file it wrote; running.json itself does not count, and an unreadable start adds nothing."""
@@ -464,6 +477,7 @@ def test_a_raised_budget_continues_the_training_and_a_lowered_one_starts_over(qu
     sha3 = sha(out)
     longer = R.reproduce(out, R.QUICK, until="normal", progress=False, log=_quiet)["stages"]["normal"]
     assert longer["ran"] and longer["continued_from_update"] == 3 and not longer["resumed"]
+    assert longer["continued_run_seconds"] == first["seconds"]  # the report's chain counts the run it carried on
     assert sha(out) == sha(quick) and longer["key"] == json.loads((quick / "normal" / "stage.json").read_text())["key"]
     rows = (out / "normal" / "curve.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5, 6]

@@ -814,6 +814,18 @@ def earlier_parts_seconds(here: Path, running: dict) -> float:
     return float(running.get("earlier_parts_seconds", 0.0)) + max([0.0] + [t - started for t in written])
 
 
+def continued_run_seconds(here: Path) -> float:
+    """Wall time of the run a continued training carries on in `here` (a raised budget, or fine-tunes
+    added after a finished base run): its record's seconds, or a killed run's parts, plus whatever that
+    run had itself continued."""
+    earlier = _read_json(here / "running.json")
+    own = earlier_parts_seconds(here, earlier) if earlier else None
+    if own is None:
+        earlier = _read_json(here / "stage.json")
+        own = float(earlier.get("seconds", 0.0))
+    return own + float(earlier.get("continued_run_seconds", 0.0))
+
+
 def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
               note: dict | None = None, continues: str = "") -> tuple[dict, bool]:
     """Run `stage` unless cached; returns (its record, whether it ran). `note` goes into the record.
@@ -827,11 +839,12 @@ def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
     earlier = _read_json(running)
     same_run = earlier.get("key") == key and not force
     if same_run:  # a resumed run keeps what it continued from, and the time its earlier parts took
-        since = {k: v for k, v in earlier.items() if k == "continued_from_update"}
+        since = {k: v for k, v in earlier.items() if k in ("continued_from_update", "continued_run_seconds")}
         since["earlier_parts_seconds"] = round(earlier_parts_seconds(here, earlier), 1)
     else:
         start = None if force or stage.budget is None else continued_update(here, continues, stage.budget(ctx.cfg))
-        since = {} if start is None else {"continued_from_update": start}
+        since = {} if start is None else {"continued_from_update": start,
+                                          "continued_run_seconds": round(continued_run_seconds(here), 1)}
         if here.exists() and start is None:
             shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)

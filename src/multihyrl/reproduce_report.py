@@ -78,13 +78,24 @@ def _selection_rule(out: Path) -> str:
     return (_read(out / "select" / "selection.json") or {}).get("rule", "(no selection.json)")
 
 
-def stages_wall_time(records: dict[str, dict]) -> float:
-    """The stages' wall time: each group run side by side counts by its longest stage."""
+def stages_wall_time(records: dict[str, dict], with_continued: bool = False) -> float:
+    """The stages' wall time: each group run side by side counts by its longest stage. `with_continued`:
+    a continued training also counts the run it carried on (`continued_run_seconds`), so the sum is
+    the chain's from nothing."""
     groups: dict[frozenset, float] = {}
     for name, r in records.items():
         group = frozenset([name, *r.get("side_by_side", [])])
-        groups[group] = max(groups.get(group, 0.0), r["seconds"])
+        seconds = r["seconds"] + (r.get("continued_run_seconds", 0.0) if with_continued else 0.0)
+        groups[group] = max(groups.get(group, 0.0), seconds)
     return sum(groups.values())
+
+
+def _continued(record: dict) -> str:
+    """A training stage's 'continued' cell: the update it carried on from and the earlier run's seconds."""
+    if "continued_from_update" not in record:
+        return ""
+    earlier = record.get("continued_run_seconds")
+    return f"update {record['continued_from_update']}" + ("" if earlier is None else f" (+{earlier:.1f} s before)")
 
 
 def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
@@ -93,13 +104,17 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
              f"Seed {cfg.seed}; configuration in [config.json](config.json), provenance (commit, hashes, machine) in "
              "[provenance.json](provenance.json).", "", "## Stages", ""]
     stage_rows = [{"stage": name, "seconds": r["seconds"], "this run": "ran" if r["ran"] else "cached",
-                   "resumed": r.get("resumed", False), "side by side with": ", ".join(r.get("side_by_side", [])),
+                   "resumed": r.get("resumed", False), "continued from": _continued(r),
+                   "side by side with": ", ".join(r.get("side_by_side", [])),
                    "key": r["key"][:12]} for name, r in records.items()]
+    total, whole = stages_wall_time(records), stages_wall_time(records, with_continued=True)
+    chain = f" With the runs the continued trainings carried on: {whole:.1f} s." if whole > total else ""
     lines += [report.markdown_table(stage_rows),
-              "", f"Total wall time of the stages: {stages_wall_time(records):.1f} s "
+              "", f"Total wall time of the stages: {total:.1f} s "
               "(a cached stage shows the time it took when it ran; stages run side by side count once, "
               "by the longest; a resumed stage adds its earlier parts, each timed from its start to the last file it "
-              "wrote).", ""]
+              "wrote)." + chain,
+              ""]
     sections = {
         "normal": lambda: [_image(out, out / "normal" / "curve.png", "normal agent's training curve"), ""],
         "check": lambda: [f"`{json.dumps(_read(out / 'check' / 'check.json'))}`", ""],
