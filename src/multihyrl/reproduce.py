@@ -818,12 +818,10 @@ def continued_run_seconds(here: Path) -> float:
     """Wall time of the run a continued training carries on in `here` (a raised budget, or fine-tunes
     added after a finished base run): its record's seconds, or a killed run's parts, plus whatever that
     run had itself continued."""
-    earlier = _read_json(here / "running.json")
-    own = earlier_parts_seconds(here, earlier) if earlier else None
-    if own is None:
-        earlier = _read_json(here / "stage.json")
-        own = float(earlier.get("seconds", 0.0))
-    return own + float(earlier.get("continued_run_seconds", 0.0))
+    if running := _read_json(here / "running.json"):
+        return earlier_parts_seconds(here, running) + float(running.get("continued_run_seconds", 0.0))
+    record = _read_json(here / "stage.json")
+    return float(record.get("seconds", 0.0)) + float(record.get("continued_run_seconds", 0.0))
 
 
 def run_stage(stage: Stage, ctx: Context, key: str, force: bool = False,
