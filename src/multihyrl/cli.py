@@ -7,6 +7,7 @@ Bad input ends in one message on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import re
@@ -15,7 +16,7 @@ import warnings
 from pathlib import Path
 
 from .errors import MultiHyRLError, TrainingInterrupted
-from .parsing import FRACTION, GRID_SIDE, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers
+from .parsing import FRACTION, GRID_SIDE, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers, seed_list_arg
 
 CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
 
@@ -547,10 +548,23 @@ def cmd_reproduce(args) -> None:
     from .reproduce import load_config, reproduce
 
     cfg = load_config(args.config, quick=args.quick, seed=args.seed)
+    if args.seeds is not None:
+        cfg = dataclasses.replace(cfg, seeds=args.seeds)
     if args.show_config:
         print(json.dumps(cfg.to_json(), indent=1))
         return
     log = (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if cfg.seeds:
+        from .study import format_status, run_study, study_status
+
+        if args.status:
+            print(format_status(args.out, study_status(args.out, cfg), cfg.side_by_side))
+            return
+        run_study(args.out, cfg, progress=not args.no_progress, log=log)
+        print(format_status(args.out, study_status(args.out, cfg), cfg.side_by_side))
+        return
+    if args.status:
+        raise MultiHyRLError("--status reads a seed study: give its --seeds (or a --config with `seeds`)")
     result = reproduce(args.out, cfg, start_from=args.start_from, until=args.until, progress=not args.no_progress,
                        log=log)
     ran = [name for name, r in result["stages"].items() if r["ran"]]
@@ -713,6 +727,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"rerun this stage and the stages that read its outputs ({', '.join(STAGE_NAMES)})")
     p.add_argument("--until", choices=STAGE_NAMES, metavar="STAGE", help="stop after this stage")
     p.add_argument("--show-config", action="store_true", help="print the resolved configuration as JSON and stop")
+    p.add_argument("--seeds", type=seed_list_arg, metavar="SEEDS",
+                   help="a seed study: the pi stages at each training seed (e.g. 0-4 or 1-4,0; in this order), "
+                   "the shipped normal agent, critical points and sets held fixed (docs/CLI.md)")
+    p.add_argument("--status", action="store_true", help="a seed study's trainings: done, running, left; time left")
     p.add_argument("--export", metavar="DEST", help="then copy the report, what it links to, the config, the "
                    "provenance and the run's agents and sets to DEST (how docs/reproduce/ is made)")
     p.set_defaults(func=cmd_reproduce)

@@ -89,3 +89,101 @@ def read_json(path: str | Path, what: str) -> dict:
     if not isinstance(data, dict):
         raise CheckpointError(f"{what} '{path}' is not a JSON object")
     return data
+
+
+# ----------------------------------------------------------------------------- run-folder locks
+LOCK_NAME = ".lock"
+"""The file that marks a run folder as being written (`folder_lock`)."""
+
+
+def _boot_id() -> str:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _process_start(pid: int) -> str:
+    """The start time of process `pid` in clock ticks since boot ("" when unknown or not running), so
+    that a pid reused by another process is not taken for the lock's holder."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[19]
+    except (OSError, IndexError):
+        return ""
+
+
+def _alive(holder: dict) -> bool:
+    """Whether the process that wrote a lock still runs: same boot, the pid exists and started when
+    the lock says (where /proc tells; elsewhere, whether the pid exists)."""
+    import os
+
+    pid = holder.get("pid")
+    if not isinstance(pid, int) or holder.get("boot_id", "") != _boot_id():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    started = _process_start(pid)
+    return not started or not holder.get("process_start") or started == holder["process_start"]
+
+
+def lock_holder(folder: str | Path) -> dict | None:
+    """The live holder of `folder`'s lock (its pid, command, start), or None: no lock, or a stale one
+    left by a process that was killed."""
+    path = Path(folder) / LOCK_NAME
+    try:
+        holder = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return holder if isinstance(holder, dict) and _alive(holder) else None
+
+
+class folder_lock:
+    """`with folder_lock(DIR, command):` marks DIR as written by this process (`DIR/.lock`). A second
+    process asking for it while the holder runs gets one `MultiHyRLError` naming the holder; a lock
+    left by a killed process is stale and taken over. Re-entrant within the process that holds it."""
+
+    _held: dict[Path, int] = {}
+
+    def __init__(self, folder: str | Path, command: str):
+        self.folder, self.command = Path(folder).resolve(), command
+
+    def __enter__(self) -> "folder_lock":
+        import datetime
+        import os
+
+        from .errors import MultiHyRLError
+
+        if self.folder in folder_lock._held:
+            folder_lock._held[self.folder] += 1
+            return self
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = self.folder / LOCK_NAME
+        me = {"pid": os.getpid(), "process_start": _process_start(os.getpid()), "boot_id": _boot_id(),
+              "command": self.command, "started": datetime.datetime.now().strftime("%Y-%m-%dT%H:%M:%S%z")}
+        for _ in range(2):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                holder = lock_holder(self.folder)
+                if holder is not None:
+                    raise MultiHyRLError(
+                        f"'{self.folder}' is being written by another run (pid {holder['pid']}, "
+                        f"`{holder.get('command', '?')}`, since {holder.get('started', '?')}); wait for it "
+                        f"to finish or stop it (kill {holder['pid']}), then run again") from None
+                path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+            folder_lock._held[self.folder] = 1
+            return self
+        raise MultiHyRLError(f"could not lock '{self.folder}' (another process keeps creating {path})")
+
+    def __exit__(self, *exc) -> None:
+        folder_lock._held[self.folder] -= 1
+        if folder_lock._held[self.folder] == 0:
+            del folder_lock._held[self.folder]
+            (self.folder / LOCK_NAME).unlink(missing_ok=True)

@@ -54,6 +54,27 @@ def arg_type(what: str, **limits):
     return parse
 
 
+def seed_list(text: str) -> tuple[int, ...]:
+    """Seeds as `0-4`, `1,3,5` or `1-4,0` (ranges inclusive, order kept): distinct integers >= 0."""
+    seeds: list[int] = []
+    for part in str(text).split(","):
+        low, dash, high = part.strip().partition("-")
+        first = number(low, f"seeds '{text}'", integer=True, minimum=0)
+        last = number(high, f"seeds '{text}'", integer=True, minimum=first) if dash else first
+        seeds.extend(range(first, last + 1))
+    if len(set(seeds)) != len(seeds):
+        raise MultiHyRLError(f"seeds '{text}': a seed appears twice")
+    return tuple(seeds)
+
+
+def seed_list_arg(text: str) -> tuple[int, ...]:
+    """`seed_list` as an argparse `type=`."""
+    try:
+        return seed_list(text)
+    except MultiHyRLError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 POSITIVE_INT = arg_type("a positive integer", integer=True, minimum=1)
 GRID_SIDE = arg_type("an integer of at least 2 (points per side of a grid)", integer=True, minimum=2)
 NONNEGATIVE_INT = arg_type("a non-negative integer", integer=True, minimum=0)

@@ -169,6 +169,13 @@ class ReproduceConfig:
     pi0: HybridTraining = field(default_factory=HybridTraining)
     pi1: HybridTraining = field(default_factory=HybridTraining)
     pi_seeds: int = 1  # PPO seeds per pi_q; more than 1 adds the `select` stage
+    # K: pi_0 trains with PPO seed `seed` + 2K, pi_1 with `seed` + 2K + 1 (a seed study's K-th training seed)
+    training_seed: int = 0
+    # where the normal agent, critical points and sets come from: "train" (the chain's own stages), "shipped"
+    # (the package's files, copied), or a finished run folder whose stages are copied; "" is "train" for one
+    # chain and "shipped" for a seed study
+    upstream: str = ""
+    seeds: tuple[int, ...] = ()  # training seeds of a seed study (`multihyrl.study`); () for one chain
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     experiments: ExperimentsConfig = field(default_factory=ExperimentsConfig)
 
@@ -287,8 +294,8 @@ class Context:
             return str(self.dir("normal") / "agent.npz")
         if name == "hybrid" or name.startswith("hybrid:"):
             extra = name.partition(":")[2]
-            pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1 else final_pi(self, q, self.cfg.seed + q)
-                  for q in (0, 1)}
+            pi = {q: self.dir("select") / f"pi{q}" if self.cfg.pi_seeds > 1
+                  else final_pi(self, q, pi_seeds(self.cfg, q)[0]) for q in (0, 1)}
             return _own_hybrid(self.cfg, pi[0] / "agent.npz", pi[1] / "agent.npz", self.dir("partition") / "sets.npz",
                                extra)
         raise ValueError(name)
@@ -303,9 +310,61 @@ def _train(ctx: Context, name: str, cfg: PPOConfig, seed: int, here: Path | None
                  stop=ctx.stop, **kwargs)
 
 
+UPSTREAM = ("normal", "critical", "partition")
+"""The stages a seed study holds fixed (`ReproduceConfig.upstream`): what pi_0 and pi_1 are trained from."""
+
+SHIPPED_UPSTREAM = {"normal": ("normal", ("agent.npz", "agent.json", "curve.csv", "curve.png")),
+                    "critical": ("sets", ("critical_points.npz", "critical_points.json", "critical_points.png")),
+                    "partition": ("sets", ("sets.npz", "sets.json"))}
+"""Each upstream stage's files among the shipped artefacts: (folder under `artifacts/`, files)."""
+
+
+def upstream_of(cfg: ReproduceConfig) -> str:
+    """Where the upstream stages come from: `cfg.upstream`, or by default "train" for one chain and
+    "shipped" for a seed study (so that the PPO seed of pi_q is the one thing that varies)."""
+    return cfg.upstream or ("shipped" if cfg.seeds else "train")
+
+
+def upstream_files(cfg: ReproduceConfig, stage: str) -> list[Path]:
+    """The files an upstream stage copies when `upstream_of(cfg)` is not "train": the shipped ones, or
+    those a finished run folder's stage wrote (checkpoints and bookkeeping left out)."""
+    source = upstream_of(cfg)
+    if source == "shipped":
+        from .artifacts import ROOT
+
+        folder, names = SHIPPED_UPSTREAM[stage]
+        return [ROOT / folder / name for name in names]
+    here = Path(source) / stage
+    if not (here / "stage.json").exists():
+        raise MultiHyRLError(f"upstream '{source}': no finished stage '{stage}' there ({here / 'stage.json'} missing)")
+    return [here / name for name in sorted(output_hashes(here))]
+
+
+def _upstream_key(cfg: ReproduceConfig, stage: str) -> tuple:
+    """An upstream stage's key part: nothing when it trains (keys as before the field existed), else
+    the source and the SHA-256 of every file it copies."""
+    if upstream_of(cfg) == "train":
+        return ()
+    return (upstream_of(cfg), {p.name: file_sha256(p) for p in upstream_files(cfg, stage)})
+
+
+def _copy_upstream(ctx: Context, stage: str) -> bool:
+    """Copy an upstream stage's files into its folder; False when the stage is to be computed."""
+    if upstream_of(ctx.cfg) == "train":
+        return False
+    for path in upstream_files(ctx.cfg, stage):
+        if not path.exists():
+            raise MultiHyRLError(f"upstream '{upstream_of(ctx.cfg)}': missing file {path}")
+        target = ctx.dir(stage) / path.relative_to(path.parents[0])
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, target)
+    return True
+
+
 def run_normal(ctx: Context) -> None:
     """Sec. 3.2: the normal agent, PPO on the canonical setting."""
-    _train(ctx, "normal", ctx.ppo(ctx.cfg.normal), ctx.cfg.seed)
+    if not _copy_upstream(ctx, "normal"):
+        _train(ctx, "normal", ctx.ppo(ctx.cfg.normal), ctx.cfg.seed)
 
 
 def run_check(ctx: Context) -> None:
@@ -321,6 +380,8 @@ def run_check(ctx: Context) -> None:
 
 def run_critical(ctx: Context) -> None:
     """Algorithm 1 on the normal agent."""
+    if _copy_upstream(ctx, "critical"):
+        return
     from .artifacts import load_policy
     from .hybrid.critical import find_critical_points, save_critical_points
     from .plots import plot_critical_points
@@ -333,6 +394,8 @@ def run_critical(ctx: Context) -> None:
 
 def run_partition(ctx: Context) -> None:
     """Sec. 4.3: the extended sets M^ext_0, M^ext_1 from the critical points."""
+    if _copy_upstream(ctx, "partition"):
+        return
     from .hybrid import partition
     from .hybrid.critical import load_critical_points
     from .hybrid.sets import from_arrays
@@ -347,14 +410,14 @@ def run_partition(ctx: Context) -> None:
 
 
 def pi_seeds(cfg: ReproduceConfig, q: int) -> tuple[int, ...]:
-    """The PPO seeds of pi_q: seed + q, then every second one, `pi_seeds` in all."""
-    return tuple(cfg.seed + q + 2 * k for k in range(cfg.pi_seeds))
+    """The PPO seeds of pi_q: seed + 2 `training_seed` + q, then every second one, `pi_seeds` in all."""
+    return tuple(cfg.seed + 2 * cfg.training_seed + q + 2 * k for k in range(cfg.pi_seeds))
 
 
 def pi_dir(ctx: Context, q: int, seed: int) -> Path:
     """Where the pi_q of `seed` trains: `piQ/` for the first seed (so `pi_seeds` = 1 is the chain
     without selection), `piQ/seed-S/` for the others."""
-    return ctx.dir(f"pi{q}") if seed == ctx.cfg.seed + q else ctx.dir(f"pi{q}") / f"seed-{seed}"
+    return ctx.dir(f"pi{q}") if seed == pi_seeds(ctx.cfg, q)[0] else ctx.dir(f"pi{q}") / f"seed-{seed}"
 
 
 def _run_pi(ctx: Context, q: int) -> None:
@@ -598,11 +661,13 @@ def run_robustness(ctx: Context) -> None:
 
 
 STAGES: tuple[Stage, ...] = (
-    Stage("normal", (), lambda c: (c.seed, c.env, c.normal), run_normal, run_normal.__doc__, trains=True,
-          budget=lambda c: c.normal.n_updates),
+    Stage("normal", (), lambda c: (c.seed, c.env, c.normal, *_upstream_key(c, "normal")), run_normal,
+          run_normal.__doc__, trains=True, budget=lambda c: c.normal.n_updates),
     Stage("check", ("normal",), lambda c: (c.seed, c.env, c.check_episodes), run_check, run_check.__doc__),
-    Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical), run_critical, run_critical.__doc__),
-    Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition), run_partition,
+    Stage("critical", ("normal",), lambda c: (c.seed, c.env, c.critical, *_upstream_key(c, "critical")),
+          run_critical, run_critical.__doc__),
+    Stage("partition", ("critical",), lambda c: (c.env.obstacle_radius, c.partition, *_upstream_key(c, "partition")),
+          run_partition,
           run_partition.__doc__),
     Stage("pi0", ("partition",), lambda c: (c.seed, c.env, _training_key(c.pi0), *_seeds_key(c)),
           lambda ctx: _run_pi(ctx, 0), _run_pi.__doc__, trains=True, budget=lambda c: c.pi0.ppo.n_updates),
@@ -657,9 +722,11 @@ def _training_key(training: HybridTraining) -> dict:
     return settings
 
 
-def _seeds_key(cfg: ReproduceConfig) -> tuple[int, ...]:
-    """`pi_seeds` in a pi stage's key when it adds seeds (so one seed keeps the keys of before)."""
-    return (cfg.pi_seeds,) if cfg.pi_seeds > 1 else ()
+def _seeds_key(cfg: ReproduceConfig) -> tuple:
+    """`pi_seeds` in a pi stage's key when it adds seeds and `training_seed` when it is not 0 (so one
+    seed keeps the keys of before)."""
+    return (((cfg.pi_seeds,) if cfg.pi_seeds > 1 else ())
+            + ((("training_seed", cfg.training_seed),) if cfg.training_seed else ()))
 
 
 def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
@@ -720,7 +787,7 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-_NOT_OUTPUTS = ("stage.json", "running.json")
+_NOT_OUTPUTS = ("stage.json", "running.json", ".lock")
 
 
 def output_hashes(here: Path) -> dict[str, str]:
@@ -920,7 +987,16 @@ def reproduce(out: str | Path, cfg: ReproduceConfig, *, start_from: str | None =
         raise MultiHyRLError(f"side_by_side must be at least 1 (got {cfg.side_by_side})")
     if cfg.pi_seeds < 1:
         raise MultiHyRLError(f"pi_seeds must be at least 1 (got {cfg.pi_seeds})")
-    out = Path(out)
+    if cfg.seeds:
+        raise MultiHyRLError("a configuration with `seeds` is a seed study: run it with `multihyrl.study.run_study`")
+    from .files import folder_lock
+
+    with folder_lock(out, "multihyrl reproduce"):
+        return _reproduce(Path(out), cfg, start_from=start_from, until=until, progress=progress, log=log)
+
+
+def _reproduce(out: Path, cfg: ReproduceConfig, *, start_from: str | None, until: str | None, progress: bool,
+               log) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     _write_json(out / "config.json", cfg.to_json())
     ctx = Context(cfg, out, progress)

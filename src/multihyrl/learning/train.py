@@ -32,6 +32,7 @@ import jax
 import numpy as np
 
 from ..errors import CheckpointError, TrainingInterrupted
+from ..files import folder_lock
 from ..plots import FIGURE_LOCK
 from .checkpoint import has_run, load_run, save_agent, save_run
 from .ppo import PPOConfig, Task, make_train
@@ -160,16 +161,22 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, task: Task | Non
     return drive(ppo_trainer(cfg, task, init_from), seed, out, **kwargs)
 
 
-def drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
-          snapshot_every: int = 0, name: str = "normal", command: str = "", progress: bool = True,
-          extra_meta: dict | None = None, stop: StopSignals | None = None) -> Path:
+def drive(trainer: Trainer, seed: int, out: str | Path, *, command: str = "", **kwargs) -> Path:
     """Run `trainer` from `seed` into `out` (the module docstring's folder): progress, curve,
-    checkpoints, snapshots, resume.
+    checkpoints, snapshots, resume. `out` is locked while it runs (`files.folder_lock`): a second
+    training or `reproduce` on it is refused.
 
     Raises `TrainingInterrupted` after SIGTERM/SIGHUP and re-raises KeyboardInterrupt, both once
     the checkpoint of the last completed update is written. `stop`: a `StopSignals` entered by
     the caller (a training run in a worker thread); by default the run installs its own.
     """
+    with folder_lock(out, command or f"train {kwargs.get('name', 'normal')}"):
+        return _drive(trainer, seed, out, command=command, **kwargs)
+
+
+def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
+           snapshot_every: int = 0, name: str = "normal", command: str = "", progress: bool = True,
+           extra_meta: dict | None = None, stop: StopSignals | None = None) -> Path:
     from tqdm import tqdm
 
     out = Path(out)

@@ -1,0 +1,151 @@
+"""`multihyrl reproduce --seeds K,...`: the seed study, the pi stages of the chain at several training seeds.
+
+A study folder holds one `reproduce` run folder per training seed, `OUT/seed-K/`, each with the same
+configuration but `training_seed = K` (pi_0's PPO seed `seed + 2K`, pi_1's `seed + 2K + 1`; the fine-tunes'
+seeds follow them) and the same upstream (`ReproduceConfig.upstream`: by default the shipped normal
+agent, critical points and sets, copied, so that the PPO seed of pi_q is the one thing that varies).
+
+The trainings run as a queue, seed after seed in the order given, the two pi_q of a seed side by side
+(one per core, `side_by_side`); every training is resumable, so a study stopped and started again,
+in the same session or a later one, ends where one uninterrupted run would. The folder is locked while
+a study writes it (`files.folder_lock`). `study_status` reads what is done, running and left.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import MultiHyRLError
+from .files import folder_lock, lock_holder
+from .reproduce import ReproduceConfig, pi_seeds, reproduce, upstream_of
+
+TRAINING_STAGES = ("normal", "check", "critical", "partition", "pi0", "pi1")
+"""What each seed's run does in the study's training phase (`reproduce(..., until="pi1")`)."""
+
+
+def seed_dir(out: str | Path, seed: int) -> Path:
+    """The run folder of training seed `seed` in study folder `out`."""
+    return Path(out) / f"seed-{seed}"
+
+
+def seed_config(cfg: ReproduceConfig, seed: int) -> ReproduceConfig:
+    """One seed's `reproduce` configuration: the study's, with `training_seed = seed`, no `seeds`, and
+    the study's upstream spelled out."""
+    return dataclasses.replace(cfg, seeds=(), training_seed=seed, upstream=upstream_of(cfg))
+
+
+def _check(cfg: ReproduceConfig) -> None:
+    if not cfg.seeds:
+        raise MultiHyRLError("a seed study needs training seeds (--seeds, e.g. 0-4)")
+    if len(set(cfg.seeds)) != len(cfg.seeds) or min(cfg.seeds) < 0:
+        raise MultiHyRLError(f"--seeds: distinct seeds >= 0 expected, got {list(cfg.seeds)}")
+    if cfg.pi_seeds != 1:
+        raise MultiHyRLError("a seed study trains one pair per training seed: pi_seeds must be 1")
+
+
+def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, log=print) -> dict:
+    """Train the pi stages of every seed of `cfg.seeds`, in order, each seed's run in `seed_dir`;
+    returns {seed: the seed's `reproduce` result}. Locked (`folder_lock`) while it runs."""
+    _check(cfg)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    with folder_lock(out, "multihyrl reproduce --seeds"):
+        (out / "study.json").write_text(json.dumps({"format": "multihyrl-study/1", "seeds": list(cfg.seeds),
+                                                    "config": cfg.to_json()}, indent=1) + "\n")
+        for seed in cfg.seeds:
+            log(f"[study] training seed {seed} ({cfg.seeds.index(seed) + 1} of {len(cfg.seeds)}) in "
+                f"{seed_dir(out, seed)}")
+            results[seed] = reproduce(seed_dir(out, seed), seed_config(cfg, seed), until="pi1", progress=progress,
+                                      log=log)
+    return results
+
+
+# ----------------------------------------------------------------------------- status
+@dataclass(frozen=True)
+class TrainingStatus:
+    """One training of the study: a pi_q base run or one of its fine-tunes."""
+
+    seed: int
+    part: str  # "pi0", "pi0/tune-1", ...
+    state: str  # "done", "running", "stopped" (a checkpoint, no process), "left"
+    updates_done: int
+    updates: int
+    seconds_per_update: float | None  # measured on this part's curve, None before its first update
+
+
+def _curve_progress(here: Path) -> tuple[int, float | None]:
+    """(last update in curve.csv, wall seconds per update over the curve) of a training folder."""
+    from .learning.train import read_curve
+
+    rows = read_curve(here / "curve.csv")
+    if not rows:
+        return 0, None
+    return rows[-1]["update"], rows[-1]["wall_s"] / rows[-1]["update"]
+
+
+def study_status(out: str | Path, cfg: ReproduceConfig) -> list[TrainingStatus]:
+    """Every training of the study with its state, from the files in `out` (no process is asked)."""
+    from .reproduce import Context, pi_dir
+
+    out = Path(out)
+    rows = []
+    for seed in cfg.seeds:
+        scfg = seed_config(cfg, seed)
+        ctx = Context(scfg, seed_dir(out, seed), progress=False)
+        for q in (0, 1):
+            training = scfg.pi0 if q == 0 else scfg.pi1
+            base = pi_dir(ctx, q, pi_seeds(scfg, q)[0])
+            parts = [(f"pi{q}", base, training.ppo.n_updates)]
+            parts += [(f"pi{q}/tune-{k + 1}", base / f"tune-{k + 1}",
+                       training.ppo.replace(total_steps=t.steps).n_updates) for k, t in enumerate(training.fine_tunes)]
+            for part, here, updates in parts:
+                done, per_update = _curve_progress(here)
+                finished = (here / "agent.npz").exists() and done >= updates
+                rows.append(TrainingStatus(seed, part, "done" if finished else "stopped" if done else "left",
+                                           done, updates, per_update))
+    return _mark_running(rows, lock_holder(out) is not None)
+
+
+def _mark_running(rows: list[TrainingStatus], running: bool) -> list[TrainingStatus]:
+    """While a study holds the lock, the first unfinished part of each pi_q of the first unfinished
+    seed is the one training; every other unfinished part waits ("left", or "stopped" with progress)."""
+    out = []
+    current = next((r.seed for r in rows if r.state != "done"), None)
+    seen: set[tuple[int, str]] = set()
+    for r in rows:
+        q = r.part.split("/")[0]
+        active = running and r.seed == current and r.state != "done" and (r.seed, q) not in seen
+        if r.state != "done" and r.seed == current:
+            seen.add((r.seed, q))
+        state = r.state if r.state == "done" else "running" if active else "stopped" if r.updates_done else "left"
+        out.append(dataclasses.replace(r, state=state))
+    return out
+
+
+def time_left(rows: list[TrainingStatus], side_by_side: int = 2) -> float | None:
+    """Seconds left, estimated: every part's remaining updates at the seconds per update measured on
+    the study's own curves (the mean over parts that have one), over `side_by_side` trainings at once."""
+    rates = [r.seconds_per_update for r in rows if r.seconds_per_update]
+    if not rates:
+        return None
+    rate = sum(rates) / len(rates)
+    return sum((r.updates - r.updates_done) * rate for r in rows) / max(1, side_by_side)
+
+
+def format_status(out: str | Path, rows: list[TrainingStatus], side_by_side: int = 2) -> str:
+    """`reproduce --status`: a line per training and the time left."""
+    holder = lock_holder(Path(out))
+    lines = [f"study {out}: " + (f"running (pid {holder['pid']}, since {holder['started']})" if holder
+                                 else "not running")]
+    for r in rows:
+        lines.append(f"  seed {r.seed:<3} {r.part:<12} {r.state:<8} {r.updates_done:>4} / {r.updates} updates")
+    done = sum(r.state == "done" for r in rows)
+    left = time_left(rows, side_by_side)
+    lines.append(f"{done} of {len(rows)} trainings done; time left "
+                 + ("unknown (no update measured yet)" if left is None else
+                    f"about {left / 3600:.1f} h at {side_by_side} side by side"))
+    return "\n".join(lines)
