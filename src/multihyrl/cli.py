@@ -15,6 +15,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from .config import samples_of
 from .errors import MultiHyRLError, TrainingInterrupted
 from .parsing import FRACTION, GRID_SIDE, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers, seed_list_arg
 
@@ -343,7 +344,8 @@ def cmd_animate(args) -> None:
     attacks = parse_attack(args.attack, layout) if args.attack else [SquareWave(*noise)]
     if len(attacks) != 1:
         raise MultiHyRLError(f"--attack {args.attack}: an animation shows one attack setting (bias has several)")
-    cfg = SimConfig(horizon=_samples(args.seconds), record_trajectory=True, stop_at_setpoint=not layout.setpoint_cycle)
+    cfg = SimConfig(horizon=samples_of(args.seconds), record_trajectory=True,
+                    stop_at_setpoint=not layout.setpoint_cycle)
     t0 = time.perf_counter()
     agents = args.agent or ["normal", "hybrid"]
     runs = [evaluate(make_controller(a), layout, attacks, start, seed=args.seed, agent=a, cfg=cfg) for a in agents]
@@ -381,13 +383,6 @@ def cmd_ctf(args) -> None:
 CTF_DEFAULTS = {"games": 200, "seconds": 250.0, "noise": None, "swap_bases": False, "red": "normal",
                 "blue": "hybrid", "noise_phase": "fixed"}
 CTF_ONLY = tuple(CTF_DEFAULTS)
-
-
-def _samples(seconds: float) -> int:
-    """A run length in seconds as a number of samples of the paper's dt (at least one)."""
-    from .config import PAPER
-
-    return max(1, int(round(seconds / PAPER.dt)))
 
 
 def cmd_experiment(args) -> None:
@@ -428,7 +423,7 @@ def cmd_experiment(args) -> None:
         if args.horizon is not None:
             from .config import EVAL
 
-            extra["env"] = EVAL.replace(horizon=_samples(args.horizon))
+            extra["env"] = EVAL.replace(horizon=samples_of(args.horizon))
     elif args.n_layouts is not None or args.first_seed is not None:
         raise MultiHyRLError("--n-layouts and --first-seed apply to random_layouts only")
     if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.quick

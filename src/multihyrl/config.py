@@ -124,3 +124,8 @@ CANONICAL_OBSTACLE: tuple[float, float] = (-2.0, 0.0)
 p* at the origin. The `canonical` layout, Algorithm 1 and the partition all use it."""
 
 CANONICAL_SETPOINT: tuple[float, float] = (0.0, 0.0)
+
+
+def samples_of(seconds: float, dt: float = PAPER.dt) -> int:
+    """A duration in seconds as a number of samples of period `dt` (the paper's 0.05 s), rounded, at least one."""
+    return max(1, int(round(seconds / dt)))

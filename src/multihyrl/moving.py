@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import layouts, report
-from .config import EVAL, PAPER, EnvConfig
+from .config import EVAL, PAPER, EnvConfig, samples_of
 from .sim import SimConfig, SquareWave, evaluate
 from .sim.ics import free
 
@@ -41,7 +41,7 @@ class MovingConfig:
 
     @property
     def samples(self) -> int:
-        return int(round(self.seconds / PAPER.dt))
+        return samples_of(self.seconds)
 
 
 def random_starts(layout, n: int, seed: int, cfg: MovingConfig = MovingConfig()) -> np.ndarray:
@@ -58,10 +58,6 @@ def random_starts(layout, n: int, seed: int, cfg: MovingConfig = MovingConfig())
         cand = np.column_stack([xy, rng.uniform(-np.pi, np.pi, size=4 * n)]).astype(np.float32)
         found = np.concatenate([found, cand[(gap > cfg.start_clearance) & free(layout, cand, EVAL)]])
     return found[:n]
-
-
-def _samples(seconds: float) -> int:
-    return int(round(seconds / PAPER.dt))
 
 
 def _clip(track, samples: int):
@@ -170,7 +166,7 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     t0 = time.perf_counter()
     # one batch per agent: the paper's start first (drawn, not counted), then the random starts
     starts = np.concatenate([np.array([cfg.fig8_start], np.float32), random_starts(layout, runs, seed, cfg)])
-    batch_cfg = SimConfig(horizon=max(cfg.samples, _samples(cfg.fig8_seconds)), stop_at_setpoint=False,
+    batch_cfg = SimConfig(horizon=max(cfg.samples, samples_of(cfg.fig8_seconds)), stop_at_setpoint=False,
                           record_trajectory=True, env=env)
     evaluations = []
     for agent in tqdm(agents, desc="fig8 batch", unit="agent", disable=not progress):
@@ -181,7 +177,7 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     # the paper's run (Fig. 8: eps_p = 0.2), the first episode of the eps_p = 0.2 setting
     settings = [tuple(float(v) for v in e) for e in noise]
     shown = settings.index((0.2, 0.0)) if (0.2, 0.0) in settings else 0
-    run_samples = _samples(cfg.fig8_seconds)
+    run_samples = samples_of(cfg.fig8_seconds)
     tracks = [_clip(tr, run_samples) for tr in tracks_from(evaluations, setting=shown, episode=0)]
     hybrid = next((i for i, tr in enumerate(tracks) if tr.q is not None), None)
     sets = make_controller(agents[hybrid]).sets if hybrid is not None else None

@@ -139,6 +139,15 @@ class ExperimentsConfig:
     fig8_runs: int = 200
     fig8_gif_fps: float = 5.0
     random_layouts: RandomLayoutsConfig = field(default_factory=RandomLayoutsConfig)
+    # the same layouts from starts facing away from p*, over `away_horizon_s` (turning round takes time)
+    random_layouts_away: RandomLayoutsConfig = field(default_factory=lambda: RandomLayoutsConfig(
+        ics="circle:7:40:0:3.141592653589793"))
+    away_horizon_s: float = 20.0
+    # App. C.3: capture the flag, the pipeline's MultiHyRL (blue) against its normal agent (red), bases swapped in
+    # half of the games (`multihyrl.ctf`); `ctf_games` 0 for none
+    ctf_games: int = 200
+    ctf_seconds: float = 250.0
+    ctf_noise: tuple[tuple[float, float], ...] = ((0.2, 0.0), (0.0, 0.0))
     # pi_curve: MultiHyRL from the pi stages' snapshots, update by update, on other random layouts
     pi_curve: RandomLayoutsConfig = field(default_factory=lambda: RandomLayoutsConfig(
         n_layouts=12, first_seed=6001, ics="circle:7:20"))
@@ -203,6 +212,7 @@ QUICK = ReproduceConfig(
     experiments=ExperimentsConfig(
         paper_ics="circle:7:4", fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
         random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
+        random_layouts_away=RandomLayoutsConfig(n_layouts=0), ctf_games=0,
         pi_curve=RandomLayoutsConfig(n_layouts=1, first_seed=6001, ics="circle:7:2"),
         robustness_attacks=("square",), robustness_budgets=((0.2, 0.0),), robustness_ics="circle:7:4", compare=()))
 """`--quick`: tiny budgets end to end (a smoke test of the chain, not a result)."""
@@ -577,11 +587,13 @@ def run_fig9(ctx: Context) -> None:
 
 
 def run_fig8(ctx: Context) -> None:
-    """App. C.1 / Fig. 8: moving obstacles with a switching set point."""
+    """App. C.1 / Fig. 8: moving obstacles with a switching set point (the `compare` MultiHyRL agents too)."""
     from . import moving
 
     x = ctx.cfg.experiments
-    moving.fig8(ctx.dir("fig8"), (ctx.agent("normal"), ctx.agent("hybrid")), seed=ctx.cfg.seed, runs=x.fig8_runs,
+    agents = (ctx.agent("normal"), ctx.agent("hybrid"),
+              *(name for name in _compare_of(ctx.cfg) if name.partition(":")[0] in HYBRID_FAMILIES))
+    moving.fig8(ctx.dir("fig8"), agents, seed=ctx.cfg.seed, runs=x.fig8_runs,
                 progress=ctx.progress, env=ctx.eval_env, cfg=moving.MovingConfig(gif_fps=x.fig8_gif_fps))
 
 
@@ -598,6 +610,40 @@ def run_random_layouts(ctx: Context) -> None:
     """Fresh random layouts under the paper's four noise settings (`experiments.random_layouts`)."""
     _random_layouts(ctx, ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)),
                     ctx.cfg.experiments.random_layouts)
+
+
+def run_random_layouts_away(ctx: Context) -> None:
+    """The same fresh random layouts from starts facing away from p* (`random_layouts_away`), over
+    `away_horizon_s` seconds."""
+    from .config import samples_of
+    from .experiments import random_layouts
+
+    r, x = ctx.cfg.experiments.random_layouts_away, ctx.cfg.experiments
+    random_layouts(ctx.dir("random_layouts_away"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)), seed=ctx.cfg.seed,
+                   progress=ctx.progress, n_layouts=r.n_layouts, first_seed=r.first_seed,
+                   obstacles=(r.min_obstacles, r.max_obstacles), within=r.within, ics=r.ics,
+                   env=ctx.eval_env.replace(horizon=samples_of(x.away_horizon_s, ctx.cfg.env.dt)))
+
+
+def run_ctf(ctx: Context) -> None:
+    """App. C.3 / Fig. 10: capture the flag, the pipeline's MultiHyRL (blue) against its normal agent
+    (red), bases swapped in half of the games; each `compare` MultiHyRL agent too, into `ctf/NAME/`."""
+    from .ctf import run_tournament
+
+    x = ctx.cfg.experiments
+    blues = {"": ctx.agent("hybrid"), **{name: name for name in _compare_of(ctx.cfg)
+                                          if name.partition(":")[0] in HYBRID_FAMILIES}}
+    for folder, blue in blues.items():
+        run_tournament(ctx.dir("ctf") / _safe_name(folder), games=x.ctf_games, seconds=x.ctf_seconds,
+                       noise=x.ctf_noise, seed=ctx.cfg.seed, swap_bases=True, red=ctx.agent("normal"), blue=blue,
+                       progress=ctx.progress)
+
+
+def _safe_name(spec: str) -> str:
+    """A folder name for an agent spec (its characters outside [A-Za-z0-9._-] as '_')."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._-]", "_", spec)
 
 
 def _final_update(ctx: Context, q: int) -> int:
@@ -684,13 +730,19 @@ STAGES: tuple[Stage, ...] = (
     Stage("fig9", ("normal", "partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.fig9, _supervisor_key(c), *_starts_key(c)), run_fig9,
           run_fig9.__doc__),
-    Stage("fig8", ("normal", "partition", "pi0", "pi1", "select"), lambda c: (c.seed, c.env, c.experiments.fig8_runs,
-                                                          c.experiments.fig8_gif_fps, _supervisor_key(c)),
-          run_fig8, run_fig8.__doc__),
+    Stage("fig8", ("normal", "partition", "pi0", "pi1", "select"),
+          lambda c: (c.seed, c.env, c.experiments.fig8_runs, c.experiments.fig8_gif_fps, _supervisor_key(c),
+                     *_fig8_compare_key(c)), run_fig8, run_fig8.__doc__),
     Stage("random_layouts", ("partition", "pi0", "pi1", "select"),
           lambda c: (c.seed, c.env, c.experiments.random_layouts, _compare_key(c), _supervisor_key(c)),
           run_random_layouts,
           run_random_layouts.__doc__),
+    Stage("random_layouts_away", ("partition", "pi0", "pi1", "select"),
+          lambda c: (c.seed, c.env, c.experiments.random_layouts_away, c.experiments.away_horizon_s, _compare_key(c),
+                     _supervisor_key(c)), run_random_layouts_away, run_random_layouts_away.__doc__),
+    Stage("ctf", ("normal", "partition", "pi0", "pi1", "select"),
+          lambda c: (c.seed, c.env, c.experiments.ctf_games, c.experiments.ctf_seconds, c.experiments.ctf_noise,
+                     _compare_key(c), _supervisor_key(c)), run_ctf, run_ctf.__doc__),
     Stage("pi_curve", ("partition", "pi0", "pi1"),
           lambda c: (c.seed, c.env, c.experiments.pi_curve, c.pi0.ppo.n_updates, c.pi1.ppo.n_updates,
                      _compare_key(c), _supervisor_key(c)), run_pi_curve,
@@ -739,6 +791,12 @@ def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
                  for name in cfg.experiments.compare)
 
 
+def _fig8_compare_key(cfg: ReproduceConfig) -> tuple:
+    """The compared MultiHyRL agents in fig8's key, when there are some (so a run without keeps its key)."""
+    key = tuple(k for k in _compare_key(cfg) if k[0].partition(":")[0] in HYBRID_FAMILIES)
+    return (key,) if key else ()
+
+
 def _compare_key(cfg: ReproduceConfig) -> tuple:
     """The compared agents in an evaluation stage's key: each spec with the shipped parts its family
     stands for, so that a stage runs again when a name comes to stand for other parts."""
@@ -775,6 +833,7 @@ def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:
     return {"fig3": x.fig3, "fig9": x.fig9, "fig8": x.fig8_runs > 0, "fig6": bool(x.fig6_seeds),
             "select": cfg.pi_seeds > 1,
             "random_layouts": x.random_layouts.n_layouts > 0, "pi_curve": x.pi_curve.n_layouts > 0,
+            "random_layouts_away": x.random_layouts_away.n_layouts > 0, "ctf": x.ctf_games > 0,
             }.get(stage.name, True)
 
 

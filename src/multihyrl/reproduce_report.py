@@ -19,6 +19,8 @@ PAPER_CLAIMS = {
     "fig9": "MultiHyRL reaches p* for radii 0.4-0.9 with the sets of radius 0.5 (App. C.2)",
     "fig8": "MultiHyRL tracks the switching set point past moving obstacles under noise (App. C.1)",
     "random_layouts": "not in the paper (layouts nobody tuned on)",
+    "random_layouts_away": "not in the paper (the same layouts, starts facing away from p*)",
+    "ctf": "the MultiHyRL agent scores points easily against the normal agent under noise (App. C.3, Fig. 10)",
     "select": "not in the paper (a fixed rule among PPO seeds, on random layouts of its own seeds)",
     "pi_curve": "not in the paper (MultiHyRL from pi_q's snapshots along training, random layouts of other seeds)",
     "robustness": "not in the paper (adaptive attacks, docs/METHOD.md §15)",
@@ -61,6 +63,14 @@ def _grid_section(out: Path, stage: str, stems: list[str], by_layout: bool = Tru
     for stem in stems[:1]:
         lines += [_image(out, out / stage / f"{stem}.png", f"{stage} ({stem})") if by_layout else "", "",
                   f"Every outcome class per setting: [{stem}.md]({stage}/{stem}.md).", ""]
+    return lines
+
+
+def _ctf_section(out: Path) -> list[str]:
+    """Each tournament's table (`ctf/ctf.md`, a compared agent's `ctf/NAME/ctf.md`) and game 0's frames."""
+    lines = []
+    for md in sorted((out / "ctf").rglob("ctf.md")):
+        lines += [md.read_text(), "", _image(out, md.with_suffix(".png"), "capture the flag, game 0"), ""]
     return lines
 
 
@@ -131,6 +141,8 @@ def write_report(out: Path, cfg, records: dict[str, dict]) -> Path:
         "fig8": lambda: [_image(out, out / "fig8" / "fig8.png", "Fig. 8"), "",
                          "Tables: [fig8.md](fig8/fig8.md).", ""],
         "random_layouts": lambda: _grid_section(out, "random_layouts", ["random_layouts"], by_layout=False),
+        "random_layouts_away": lambda: _grid_section(out, "random_layouts_away", ["random_layouts"], by_layout=False),
+        "ctf": lambda: _ctf_section(out),
         "pi_curve": lambda: [_image(out, out / "pi_curve" / "pi_curve.png", "MultiHyRL along training"), "",
                              *([(out / "pi_curve" / "pi_curve.md").read_text(), ""]
                                if (out / "pi_curve" / "pi_curve.md").exists() else [])],

@@ -22,9 +22,6 @@ from .errors import MultiHyRLError
 from .files import folder_lock, lock_holder
 from .reproduce import ReproduceConfig, pi_seeds, reproduce, upstream_of
 
-TRAINING_STAGES = ("normal", "check", "critical", "partition", "pi0", "pi1")
-"""What each seed's run does in the study's training phase (`reproduce(..., until="pi1")`)."""
-
 
 def seed_dir(out: str | Path, seed: int) -> Path:
     """The run folder of training seed `seed` in study folder `out`."""
@@ -32,9 +29,14 @@ def seed_dir(out: str | Path, seed: int) -> Path:
 
 
 def seed_config(cfg: ReproduceConfig, seed: int) -> ReproduceConfig:
-    """One seed's `reproduce` configuration: the study's, with `training_seed = seed`, no `seeds`, and
-    the study's upstream spelled out."""
-    return dataclasses.replace(cfg, seeds=(), training_seed=seed, upstream=upstream_of(cfg))
+    """One seed's `reproduce` configuration: the study's, with `training_seed = seed`, no `seeds`, the
+    study's upstream spelled out, and the experiments of the study's headline numbers (not Fig. 3, which
+    shows the normal agent only, nor `pi_curve`). The `compare` agents (the references) are evaluated with
+    the first seed of the study only: their numbers do not depend on the training seed."""
+    x = cfg.experiments
+    experiments = dataclasses.replace(x, fig3=False, pi_curve=dataclasses.replace(x.pi_curve, n_layouts=0),
+                                      compare=x.compare if seed == cfg.seeds[0] else ())
+    return dataclasses.replace(cfg, seeds=(), training_seed=seed, upstream=upstream_of(cfg), experiments=experiments)
 
 
 def _check(cfg: ReproduceConfig) -> None:
@@ -47,8 +49,12 @@ def _check(cfg: ReproduceConfig) -> None:
 
 
 def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, log=print) -> dict:
-    """Train the pi stages of every seed of `cfg.seeds`, in order, each seed's run in `seed_dir`;
-    returns {seed: the seed's `reproduce` result}. Locked (`folder_lock`) while it runs."""
+    """Every seed of `cfg.seeds`, in order: its chain in `seed_dir` (upstream copied, pi_0 and pi_1 trained
+    side by side, then the experiments), then the study's report (`study_report.write_study_report`,
+    rewritten after each seed). Returns {"report": path, "seeds": {seed: its `reproduce` result}}. Locked
+    (`folder_lock`) while it runs."""
+    from .study_report import write_study_report
+
     _check(cfg)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -59,9 +65,10 @@ def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, l
         for seed in cfg.seeds:
             log(f"[study] training seed {seed} ({cfg.seeds.index(seed) + 1} of {len(cfg.seeds)}) in "
                 f"{seed_dir(out, seed)}")
-            results[seed] = reproduce(seed_dir(out, seed), seed_config(cfg, seed), until="pi1", progress=progress,
-                                      log=log)
-    return results
+            results[seed] = reproduce(seed_dir(out, seed), seed_config(cfg, seed), progress=progress, log=log)
+            path = write_study_report(out, cfg)
+            log(f"[study] seed {seed} done; wrote {path}")
+    return {"report": str(path), "seeds": results}
 
 
 # ----------------------------------------------------------------------------- status
