@@ -291,3 +291,69 @@ def test_a_swaying_obstacle_with_the_authors_set_barrier_is_refused(tmp_path, ca
     assert main(["train", "hybrid", "--mode", "0", "--sway-fraction", "0.5", "--set-barrier", "outside",
                  "--out", str(tmp_path / "x")]) != 0
     assert "--sway-fraction needs --set-barrier inside" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- configs, start files, outputs
+@pytest.mark.parametrize("toml, expected", [
+    ("[env]\ndt = -0.05\n", "env.dt must be > 0, got -0.05"),
+    ("[pi0.ppo]\ntotal_steps = \"many\"\n", "pi0.ppo.total_steps must be an integer, got 'many'"),
+    ("[pi0.ppo]\ngamma = 1.5\n", "pi0.ppo.gamma must be <= 1, got 1.5"),
+    ("[experiments]\nctf_games = -3\n", "experiments.ctf_games must be >= 0, got -3"),
+    ("checkpoint_every = 0\n", "checkpoint_every must be >= 1, got 0"),
+    ("[env]\nterminate_on_collision = 1\n", "env.terminate_on_collision must be true or false, got 1"),
+    ("[experiments.random_layouts]\nwithin = \"far\"\n", "experiments.random_layouts.within must be a finite number"),
+    ("seeds = [1, 1]\n", "seeds must be distinct integers >= 0, got [1, 1]"),
+])
+def test_a_reproduce_config_of_the_wrong_type_or_range_is_refused_before_any_work(capsys, tmp_path, toml, expected):
+    path = tmp_path / "bad.toml"
+    path.write_text(toml)
+    assert main(["reproduce", "--config", str(path), "--out", str(tmp_path / "run"), "--show-config"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0], err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("assignment, expected", [("gamma=2", "gamma must be <= 1, got 2"),
+                                                  ("learning_rate=-1", "learning_rate must be > 0, got -1"),
+                                                  ("n_envs=0", "n_envs must be >= 1, got 0")])
+def test_a_training_hyper_parameter_out_of_range_is_refused(capsys, tmp_path, assignment, expected):
+    assert main(["train", "normal", "--set", assignment, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert expected in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("text, line", [("1,2\nnan\n", 2), ("1,2\n3,4x\n", 2), ("x,y\n1,2\nabc,3\n", 3),
+                                        ("1,2\n\n# note\ninf,1\n", None), ("1,2\nnan,0\n", None)])
+def test_a_start_file_is_read_whole_or_refused_naming_the_line(tmp_path, text, line):
+    from multihyrl.sim.ics import from_file
+
+    path = tmp_path / "starts.csv"
+    path.write_text(text)
+    with pytest.raises(MultiHyRLError, match=f"line {line}:" if line else "finite"):
+        from_file((0.0, 0.0), path)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.lists(st.floats(-9, 9, allow_nan=False), min_size=3, max_size=3), min_size=1, max_size=8),
+       st.booleans())
+def test_every_row_of_a_start_file_is_read(rows, header):
+    from multihyrl.sim.ics import csv_rows
+
+    text = ("x,y,theta\n" if header else "") + "\n".join(",".join(repr(v) for v in r) for r in rows) + "\n"
+    assert csv_rows(text, "f.csv") == rows
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_the_work_and_a_late_failure_keeps_the_result(
+        capsys, tmp_path):
+    from multihyrl.report import write_json
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["evaluate", "--layout", "paper-4", "--json", str(blocker / "out.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--json" in err[0] and "cannot create its folder" in err[0]
+    (tmp_path / "dir.json").mkdir()
+    with pytest.raises(MultiHyRLError, match="the result is in '") as exc:
+        write_json({"a": 1}, tmp_path / "dir.json")
+    kept = str(exc.value).rpartition("the result is in '")[2].rstrip("'")
+    assert json.loads(open(kept).read()) == {"a": 1}

@@ -151,16 +151,22 @@ def training_task(task: str, cfg, clutter: int):
     return set_task(load(), int(task[-1]), cfg.env, layout=cfg.layout, clutter=Clutter(max_partners=clutter))
 
 
+def _ppo_update(config: str, task: str, clutter: int, overrides: tuple[str, ...]):
+    """(PPOConfig, init, update) of a `bench train` run."""
+    from .learning.ppo import PRESETS, make_train
+
+    cfg = PRESETS[config].with_overrides(list(overrides))
+    init, update, _ = make_train(cfg, training_task(task, cfg, clutter))
+    return cfg, init, update
+
+
 def bench_train(updates: int = 2, seed: int = 0, config: str = "paper", task: str = "normal", clutter: int = 0,
                 overrides: tuple[str, ...] = ()) -> dict:
     """End-to-end PPO throughput with a named config (`multihyrl bench train`): rollout of
     8 x 2048 steps + 10 epochs of minibatch-64 updates, timed over `updates` updates after a
     compile-and-warm-up update. `task` picks the normal agent's task or pi_q's (`training_task`;
     `reproduce`'s pi stages train with `clutter` = 3); `overrides` are `FIELD=VALUE` PPO settings."""
-    from .learning.ppo import PRESETS, make_train
-
-    cfg = PRESETS[config].with_overrides(list(overrides))
-    init, update, _ = make_train(cfg, training_task(task, cfg, clutter))
+    cfg, init, update = _ppo_update(config, task, clutter, overrides)
     first, times = _time_updates(init, update, updates, seed)
     seconds = sum(times)
     return {
@@ -178,6 +184,43 @@ def bench_train(updates: int = 2, seed: int = 0, config: str = "paper", task: st
         "first_update_s": first,
         "estimated_5M_minutes": 5_000_000 / (updates * cfg.rollout_size / seconds) / 60,
         "seed": seed,
+        **machine_info(),
+    }
+
+
+def bench_train_seeds(n_seeds: tuple[int, ...] = (1, 2, 4, 8), updates: int = 2, seed: int = 0,
+                      config: str = "paper", task: str = "normal", clutter: int = 0,
+                      overrides: tuple[str, ...] = ()) -> dict:
+    """K seeds vmapped in one jitted update (`learning.multi_seed`), for each K of `n_seeds`
+    (`multihyrl bench train --n-seeds`): seeds `seed` .. `seed + K - 1`, each update timed after a
+    compile-and-warm-up one, the best of `updates` kept. A row per K: seconds per update, env steps
+    per second of all K seeds together (`aggregate_env_steps_per_s` = K x rollout / seconds) and
+    per seed, gradient steps per second of all seeds."""
+    from .learning.multi_seed import seed_keys, stacked_init
+
+    cfg, init, update = _ppo_update(config, task, clutter, overrides)
+    init_all, update_all = stacked_init(init), jax.vmap(update)
+    gradient_steps = cfg.n_epochs * cfg.n_minibatches
+    rows = []
+    for k in n_seeds:
+        keys = seed_keys(range(seed, seed + k))
+        first, times = _time_updates(lambda _key, keys=keys: init_all(keys), update_all, updates, seed)
+        best = min(times)
+        rows.append({"n_seeds": k, "seeds": list(range(seed, seed + k)),
+                     "aggregate_env_steps_per_s": k * cfg.rollout_size / best,
+                     "per_seed_env_steps_per_s": cfg.rollout_size / best,
+                     "aggregate_gradient_steps_per_s": k * gradient_steps / best,
+                     "seconds_per_update": best, "update_seconds": times, "first_update_s": first})
+    return {
+        "benchmark": "train_seeds",
+        "config": config,
+        "task": task,
+        "clutter": clutter,
+        "overrides": list(overrides),
+        "updates_timed": updates,
+        "steps_per_update_per_seed": cfg.rollout_size,
+        "gradient_steps_per_update_per_seed": gradient_steps,
+        "rows": rows,
         **machine_info(),
     }
 

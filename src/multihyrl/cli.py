@@ -17,7 +17,17 @@ from pathlib import Path
 
 from .config import samples_of
 from .errors import MultiHyRLError, TrainingInterrupted
-from .parsing import FRACTION, GRID_SIDE, NONNEGATIVE, NONNEGATIVE_INT, POSITIVE, POSITIVE_INT, numbers, seed_list_arg
+from .parsing import (
+    FRACTION,
+    GRID_SIDE,
+    NONNEGATIVE,
+    NONNEGATIVE_INT,
+    POSITIVE,
+    POSITIVE_INT,
+    check_config,
+    numbers,
+    seed_list_arg,
+)
 
 CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
 
@@ -180,8 +190,7 @@ def _ppo_config(args):
     cfg = cfg.with_overrides(args.set or [])
     if args.steps is not None:
         cfg = cfg.replace(total_steps=args.steps)
-    if cfg.total_steps <= 0:
-        raise MultiHyRLError(f"total_steps must be > 0, got {cfg.total_steps}")
+    check_config(cfg, "train")
     if cfg.rollout_size % cfg.minibatch_size:
         raise MultiHyRLError(f"n_envs * n_steps = {cfg.rollout_size} is not a multiple of minibatch_size = "
                              f"{cfg.minibatch_size}")
@@ -189,19 +198,45 @@ def _ppo_config(args):
 
 
 def _train(args, cfg, **kwargs) -> None:
+    from .files import refuse_if_locked
     from .learning.train import run_training
 
+    refuse_if_locked(args.out)
     rounded = "" if cfg.total_steps % cfg.rollout_size == 0 else (
         f" (total_steps = {cfg.total_steps:,} rounded up to whole rollouts)")
     print(f"training {cfg.n_updates:,} PPO update(s) of {cfg.n_envs} x {cfg.n_steps} = "
           f"{cfg.n_updates * cfg.rollout_size:,} env steps{rounded}", file=sys.stderr)
-    path = run_training(cfg, args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
-                        snapshot_every=args.snapshot_every, command=_command_line(), progress=not args.no_progress,
-                        **kwargs)
-    print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
+    options = dict(resume=args.resume, checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every,
+                   command=_command_line(), progress=not args.no_progress, **kwargs)
+    seeds = _vmapped_seeds(args)
+    if seeds is None:
+        path = run_training(cfg, args.seed, args.out, **options)
+        print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'})")
+        return
+    from .learning.multi_seed import run_training_seeds
+
+    print(f"{len(seeds)} seed(s) ({', '.join(map(str, seeds))}) vmapped in one program", file=sys.stderr)
+    paths = run_training_seeds(cfg, seeds, args.out, **options)
+    print(f"wrote {', '.join(map(str, paths))} (curves: {Path(args.out) / 'seed-S' / 'curve.png'})")
+
+
+def _vmapped_seeds(args) -> tuple[int, ...] | None:
+    """The seeds `train normal|hybrid --vmap` trains together (`--seeds`, default `--seed`), or None
+    for a single-seed run; `--seeds` of one seed without `--vmap` is that `--seed`. Several seeds
+    without `--vmap` are refused: on a CPU, separate processes train them faster."""
+    if args.vmap:
+        return args.seeds or (args.seed,)
+    if args.seeds and len(args.seeds) > 1:
+        raise MultiHyRLError(f"--seeds {','.join(map(str, args.seeds))}: several seeds train together only with "
+                             f"--vmap (one jitted program, for accelerators); on a CPU separate processes are faster: "
+                             f"one `multihyrl train` per --seed, or the seed study of `multihyrl reproduce --seeds`")
+    if args.seeds:
+        args.seed = args.seeds[0]
+    return None
 
 
 def cmd_train_normal(args) -> None:
+    _vmapped_seeds(args)  # refused before any work
     _train(args, _ppo_config(args), name="normal")
 
 
@@ -211,6 +246,7 @@ def cmd_train_hybrid(args) -> None:
     from .hybrid.sets import load, read_sets_sidecar
     from .learning.checkpoint import load_agent
 
+    _vmapped_seeds(args)  # refused before any work
     # --init none: orthogonal init from --seed; footnote 8 makes the normal agent's parameters
     # optional, and the authors' released pi_q are uncorrelated with their normal agent
     cfg = _ppo_config(args)
@@ -244,8 +280,10 @@ def cmd_train_hybrid(args) -> None:
 
 def cmd_train_adversary(args) -> None:
     from .adversary import AdversaryConfig, trainer
+    from .files import refuse_if_locked
     from .learning.train import drive
 
+    refuse_if_locked(args.out)
     cfg = AdversaryConfig(victim=args.victim, eps_p=args.eps_p, eps_xi=args.eps_xi)
     cfg = cfg.with_overrides((args.set or []) + ([f"total_steps={args.steps}"] if args.steps else []))
     print(f"training an adversary against '{cfg.victim}' at (eps_p, eps_xi) = ({cfg.eps_p:g}, {cfg.eps_xi:g}): "
@@ -466,11 +504,12 @@ def cmd_bench_env(args) -> None:
 
 
 def cmd_bench_train(args) -> None:
-    from .bench import bench_train
+    from .bench import bench_train, bench_train_seeds
 
+    options = dict(updates=args.updates, seed=args.seed, config=args.config, task=args.task, clutter=args.clutter,
+                   overrides=tuple(args.set or ()))
     try:
-        result = bench_train(updates=args.updates, seed=args.seed, config=args.config, task=args.task,
-                             clutter=args.clutter, overrides=tuple(args.set or ()))
+        result = bench_train(**options) if args.n_seeds is None else bench_train_seeds(args.n_seeds, **options)
     except ValueError as exc:
         raise MultiHyRLError(f"bench train: {exc}") from None
     print_json(result, args.json)
@@ -555,11 +594,17 @@ def cmd_reproduce(args) -> None:
         if args.status:
             print(format_status(args.out, study_status(args.out, cfg), cfg.side_by_side))
             return
+        if args.ship:
+            from .study import ship_seeds
+
+            for path in ship_seeds(args.out, cfg, args.ship):
+                print(f"shipped {path}")
+            return
         run_study(args.out, cfg, progress=not args.no_progress, log=log)
         print(format_status(args.out, study_status(args.out, cfg), cfg.side_by_side))
         return
-    if args.status:
-        raise MultiHyRLError("--status reads a seed study: give its --seeds (or a --config with `seeds`)")
+    if args.status or args.ship:
+        raise MultiHyRLError("--status and --ship read a seed study: give its --seeds (or a --config with `seeds`)")
     result = reproduce(args.out, cfg, start_from=args.start_from, until=args.until, progress=not args.no_progress,
                        log=log)
     ran = [name for name, r in result["stages"].items() if r["ran"]]
@@ -619,6 +664,26 @@ def _training_arguments(p, default_out: str | None, config_cls=None, *, model: s
                    help=f"also keep the {model} every UPDATES updates under DIR/snapshots/ (0: never)")
 
 
+def _seed_counts(text: str) -> tuple[int, ...]:
+    """`--n-seeds 1,2,4,8` as an argparse `type=`: positive integers."""
+    from .parsing import number
+
+    try:
+        return tuple(number(part.strip(), "--n-seeds", integer=True, minimum=1) for part in text.split(","))
+    except MultiHyRLError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _seed_arguments(p) -> None:
+    """`train normal|hybrid`'s K seeds in one vmapped program (`learning.multi_seed`)."""
+    p.add_argument("--seeds", type=seed_list_arg, metavar="SEEDS",
+                   help="with --vmap: the seeds trained together, e.g. 0-4, 1,3 or 1-4,0 (replaces --seed)")
+    p.add_argument("--vmap", action="store_true",
+                   help="train --seeds (default: --seed) in one jitted program, jax.vmap over the seeds, for "
+                        "accelerators; seed S's agent and curve go to DIR/seed-S/, one checkpoint holds them all. "
+                        "On a CPU separate processes are faster (docs/METHOD.md §5)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
     from .experiments import EXPERIMENTS
@@ -655,6 +720,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = tsub.add_parser("normal", help="the normal agent of Sec. 3.2 in the canonical setting",
                         parents=[o["seed"], o["progress"]])
     _training_arguments(p, default_out="runs/normal")
+    _seed_arguments(p)
     p.set_defaults(func=cmd_train_normal)
     p = tsub.add_parser("hybrid", help="pi_0 / pi_1 of Sec. 4.4, restricted to M^ext_q",
                         parents=[o["seed"], o["progress"]])
@@ -697,6 +763,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="up to N partner obstacles per episode around the focused one (default 0: the paper's "
                         "one-obstacle task; docs/METHOD.md §12.3)")
     _training_arguments(p, default_out=None)
+    _seed_arguments(p)
     p.set_defaults(func=cmd_train_hybrid)
     p = tsub.add_parser("adversary", help="a learned attacker (SA-RL) against a frozen victim, docs/METHOD.md §16",
                         parents=[o["seed"], o["progress"]])
@@ -726,6 +793,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a seed study: the pi stages at each training seed (e.g. 0-4 or 1-4,0; in this order), "
                    "the shipped normal agent, critical points and sets held fixed (docs/CLI.md)")
     p.add_argument("--status", action="store_true", help="a seed study's trainings: done, running, left; time left")
+    p.add_argument("--ship", metavar="FAMILY", help="copy a seed study's finished pairs into the package as "
+                   "FAMILY@K (artifacts/seeds/FAMILY/seed-K/; seed 0 of `hybrid` is checked against the shipped pair)")
     p.add_argument("--export", metavar="DEST", help="then copy the report, what it links to, the config, the "
                    "provenance and the run's agents and sets to DEST (how docs/reproduce/ is made)")
     p.set_defaults(func=cmd_reproduce)
@@ -875,6 +944,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(reproduce's pi stages: 3; default 0)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override one PPO field (repeatable), as in `train`")
+    p.add_argument("--n-seeds", type=_seed_counts, metavar="K,K,...",
+                   help="time K seeds vmapped in one update (`train --vmap`) for each K, e.g. 1,2,4,8: a row per K "
+                        "with aggregate and per-seed env-steps/s, the best of --updates")
     p.set_defaults(func=cmd_bench_train)
     p = bsub.add_parser("adversary", help="the learned adversary's PPO against a victim, samples/s",
                         parents=[o["seed"], o["json"]])
@@ -927,6 +999,10 @@ def main(argv: list[str] | None = None) -> int:
     _enable_compilation_cache()
     warnings.showwarning = _show_warning
     try:
+        if getattr(args, "json", None):  # an output that cannot be written is found before the work
+            from .files import check_writable
+
+            check_writable(args.json, "--json")
         args.func(args)
     except TrainingInterrupted as exc:  # a requested stop, not an error: 128 + the signal, like a shell
         print(f"multihyrl: {exc}", file=sys.stderr)

@@ -13,6 +13,8 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from .parsing import ranged
+
 
 def _tuples(value):
     """JSON lists back to the tuples a frozen config holds (recursively)."""
@@ -58,40 +60,40 @@ class EnvConfig:
     """Constants of the bird's-eye-view environment (Sec. 3.1, eqs. 4-5; docs/METHOD.md §1-4)."""
 
     # Bird's-eye-view image (Sec. 3.1): w_bev x w_bev world square, n_res x n_res pixels.
-    w_bev: float = 2.0
-    n_res: int = 64
+    w_bev: float = ranged(2.0, 0, exclusive=True)
+    n_res: int = ranged(64, 2)
     # Sampling time and training episode length (Table 1: 200 steps of 0.05 s = 10 s).
-    dt: float = 0.05
-    horizon: int = 200
+    dt: float = ranged(0.05, 0, exclusive=True)
+    horizon: int = ranged(200, 1)
     # World [-world_bound, world_bound]^2; leaving it ends an evaluation episode.
-    world_bound: float = 10.0
+    world_bound: float = ranged(10.0, 0, exclusive=True)
     # "Reached" when |p - p*| <= setpoint_radius.
-    setpoint_radius: float = 0.1
+    setpoint_radius: float = ranged(0.1, 0, exclusive=True)
     # Default obstacle radius r_ob.
-    obstacle_radius: float = 0.5
+    obstacle_radius: float = ranged(0.5, 0, exclusive=True)
     # Reward weights of eq. 5 and the clamp of the barrier argument.
-    c1: float = 1.0
-    c2: float = 1.0 / math.pi
-    c3: float = 1.0
-    c4: float = 5.0
-    barrier_clamp: float = 1e-6
+    c1: float = ranged(1.0, 0)
+    c2: float = ranged(1.0 / math.pi, 0)
+    c3: float = ranged(1.0, 0)
+    c4: float = ranged(5.0, 0)
+    barrier_clamp: float = ranged(1e-6, 0, exclusive=True)
     # Training start distribution (docs/METHOD.md §4): p ~ U([-start_box, start_box]^2) rejected
     # until |p - p_ob,i| > start_obstacle_factor * r_i, |p - p*| > start_setpoint_min_factor
     # * obstacle_radius and |p - p*| < start_setpoint_max; heading towards p* + U(-s, s).
-    start_box: float = 9.0
-    start_obstacle_factor: float = 1.1
-    start_setpoint_min_factor: float = 2.0
-    start_setpoint_max: float = 6.0
-    start_heading_spread: float = math.pi / 2
+    start_box: float = ranged(9.0, 0, exclusive=True)
+    start_obstacle_factor: float = ranged(1.1, 1)
+    start_setpoint_min_factor: float = ranged(2.0, 0)
+    start_setpoint_max: float = ranged(6.0, 0, exclusive=True)
+    start_heading_spread: float = ranged(math.pi / 2, 0, maximum=math.pi)
     # Candidates drawn per rejection-sampling round (a performance knob, not a semantic one).
-    start_candidates: int = 4
+    start_candidates: int = ranged(4, 1)
     # Training mode (the authors' env): collisions and leaving the world do not terminate;
     # the vehicle pays the barrier. Evaluation sets both to True.
     terminate_on_collision: bool = False
     terminate_on_out_of_bounds: bool = False
     # Training dynamics only: the heading is frozen while |u_v| <= min_turn_speed (the authors'
     # training env uses 0.05; docs/METHOD.md §12.2). 0 is eq. 4; evaluation always uses eq. 4.
-    min_turn_speed: float = 0.0
+    min_turn_speed: float = ranged(0.0, 0)
 
     @property
     def half_width(self) -> float:

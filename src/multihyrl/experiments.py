@@ -40,7 +40,8 @@ RENAMED = {"hybrid-clutter": "hybrid"}
 def make_controller(agent: str):
     """A controller from an agent name or file: `normal` (or any policy), or a MultiHyRL agent of
     `HYBRID_FAMILIES` (`hybrid`, `hybrid-one-obstacle`, `authors-hybrid`: pi_0, pi_1 and sets under the
-    supervisor of Sec. 4.5), optionally with parts replaced:
+    supervisor of Sec. 4.5; `FAMILY@K` its pair at training seed K, `artifacts.SEEDS`), optionally with parts
+    replaced:
     `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA,turn_band=RAD,e_p_cap=M`
     (agent names or files, `sets=authors` for the authors' sets, the jump map variant of
     `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis, `band=BETA`
@@ -52,11 +53,13 @@ def make_controller(agent: str):
     from .parsing import number
 
     family = agent.partition(":")[0]
+    family, at, seed = family.partition("@")  # `hybrid@K`: the family's pair at training seed K
     if family in RENAMED:
         raise MultiHyRLError(f"--agent {agent}: '{family}' is now called '{RENAMED[family]}' (CHANGELOG.md)")
     if family in HYBRID_FAMILIES:
+        seeded = {"pi0": f"{family}@{seed}.pi0", "pi1": f"{family}@{seed}.pi1"} if at else {}
         parts = {"jump": "eq11", "hysteresis": "on", "band": "0", "turn_band": str(TURN_BAND),
-                 "e_p_cap": str(E_P_CAP), **HYBRID_FAMILIES[family]}
+                 "e_p_cap": str(E_P_CAP), **HYBRID_FAMILIES[family], **seeded}
         choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
         usage = (f"expected {family}:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},"
                  f"hysteresis=on|off,band=METRES,turn_band=RADIANS,e_p_cap=METRES (any subset)")

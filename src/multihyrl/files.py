@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import zipfile
 import zlib
 from pathlib import Path
@@ -91,6 +92,22 @@ def read_json(path: str | Path, what: str) -> dict:
     return data
 
 
+def check_writable(path: str | Path, what: str) -> None:
+    """Before any work: `path` (a file to write) can be created, its folder made if need be; one
+    `MultiHyRLError` naming `what` otherwise."""
+    from .errors import MultiHyRLError
+
+    path = Path(path)
+    if path.is_dir():
+        raise MultiHyRLError(f"{what} '{path}' is a folder, not a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MultiHyRLError(f"{what} '{path}': cannot create its folder ({exc.strerror or exc})") from None
+    if not os.access(path.parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise MultiHyRLError(f"{what} '{path}' cannot be written (permission denied)")
+
+
 # ----------------------------------------------------------------------------- run-folder locks
 LOCK_NAME = ".lock"
 """The file that marks a run folder as being written (`folder_lock`)."""
@@ -141,6 +158,20 @@ def lock_holder(folder: str | Path) -> dict | None:
     return holder if isinstance(holder, dict) and _alive(holder) else None
 
 
+def refuse_if_locked(folder: str | Path) -> None:
+    """The error `folder_lock` would raise, now, before any work: a command checks its output folder first."""
+    from .errors import MultiHyRLError
+
+    if (holder := lock_holder(folder)) is not None and holder.get("pid") != os.getpid():
+        raise MultiHyRLError(_busy_message(Path(folder).resolve(), holder))
+
+
+def _busy_message(folder: Path, holder: dict) -> str:
+    return (f"'{folder}' is being written by another run (pid {holder['pid']}, `{holder.get('command', '?')}`, "
+            f"since {holder.get('started', '?')}); wait for it to finish or stop it (kill {holder['pid']}), then run "
+            "again")
+
+
 class folder_lock:
     """`with folder_lock(DIR, command):` marks DIR as written by this process (`DIR/.lock`). A second
     process asking for it while the holder runs gets one `MultiHyRLError` naming the holder; a lock
@@ -170,10 +201,7 @@ class folder_lock:
             except FileExistsError:
                 holder = lock_holder(self.folder)
                 if holder is not None:
-                    raise MultiHyRLError(
-                        f"'{self.folder}' is being written by another run (pid {holder['pid']}, "
-                        f"`{holder.get('command', '?')}`, since {holder.get('started', '?')}); wait for it "
-                        f"to finish or stop it (kill {holder['pid']}), then run again") from None
+                    raise MultiHyRLError(_busy_message(self.folder, holder)) from None
                 path.unlink(missing_ok=True)  # stale: its process is gone
                 continue
             with os.fdopen(fd, "w") as f:

@@ -83,11 +83,92 @@ NONNEGATIVE = arg_type("a number >= 0", minimum=0.0)
 FRACTION = arg_type("a number in [0, 1]", minimum=0.0, maximum=1.0)
 
 
-def hyperparameter(default, help: str):
-    """A config field with its documentation, shown by `--help` and settable by `--set`."""
+def limits(minimum: float | None = None, *, exclusive: bool = False, maximum: float | None = None) -> dict:
+    """A config field's range as `dataclasses.field` metadata, which `check_config` enforces (`number`'s
+    limits: at least `minimum`, above it with `exclusive`, at most `maximum`)."""
+    return {"range": {"minimum": minimum, "exclusive": exclusive, "maximum": maximum}}
+
+
+def ranged(default, minimum: float | None = None, *, exclusive: bool = False, maximum: float | None = None,
+           factory=None):
+    """A config field with a default (or a `factory`) and a range (`limits`)."""
     import dataclasses
 
-    return dataclasses.field(default=default, metadata={"help": help})
+    meta = limits(minimum, exclusive=exclusive, maximum=maximum)
+    if factory is not None:
+        return dataclasses.field(default_factory=factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def hyperparameter(default, help: str, minimum: float | None = None, *, exclusive: bool = False,
+                   maximum: float | None = None):
+    """A config field with its documentation and range, shown by `--help`, settable by `--set` and checked
+    by `check_config`."""
+    import dataclasses
+
+    meta = {"help": help, **(limits(minimum, exclusive=exclusive, maximum=maximum)
+                             if (minimum, maximum) != (None, None) else {})}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _type_ok(value, hint) -> bool:
+    """Whether `value` is of the annotated type `hint` (int, float, bool, str, unions, tuples, config
+    dataclasses; anything else is not checked). Floats must be finite; an int is a float, a bool is neither."""
+    import dataclasses
+    import types
+    import typing
+
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if hint is str:
+        return isinstance(value, str)
+    if hint is type(None):
+        return value is None
+    if origin in (typing.Union, types.UnionType):
+        return any(_type_ok(value, a) for a in args)
+    if origin is tuple:
+        if not isinstance(value, tuple):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_type_ok(v, args[0]) for v in value)
+        return len(args) == len(value) and all(_type_ok(v, a) for v, a in zip(value, args))
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return isinstance(value, hint)
+    return True
+
+
+def _type_name(hint) -> str:
+    names = {int: "an integer", float: "a finite number", bool: "true or false", str: "a string"}
+    return names.get(hint, str(hint).replace("typing.", ""))
+
+
+def check_config(config, where: str, _path: str = "") -> None:
+    """Every field of a config dataclass, nested ones included: of its annotated type (`_type_ok`) and within
+    its range (`limits`); one `MultiHyRLError` naming the field (`where`: the file or option it came from)."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(type(config))
+    for f in dataclasses.fields(config):
+        value, name = getattr(config, f.name), f"{_path}{f.name}"
+        hint = hints.get(f.name)
+        if hint is not None and not _type_ok(value, hint):
+            raise MultiHyRLError(f"{where}: {name} must be {_type_name(hint)}, got {value!r}")
+        r = f.metadata.get("range")
+        if r and isinstance(value, (int, float)) and not isinstance(value, bool):
+            number(str(value), f"{where}: {name}", integer=isinstance(value, int), minimum=r["minimum"],
+                   exclusive=r["exclusive"], maximum=r["maximum"])
+        if dataclasses.is_dataclass(value):
+            check_config(value, where, f"{name}.")
+        elif isinstance(value, tuple):
+            for i, item in enumerate(value):
+                if dataclasses.is_dataclass(item):
+                    check_config(item, where, f"{name}[{i}].")
 
 
 def with_overrides(config, assignments: list[str], fields: dict):

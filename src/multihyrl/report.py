@@ -121,10 +121,22 @@ def write_tables(rows: Sequence[Mapping], out: str | Path, stem: str) -> tuple[P
 
 
 def write_json(doc: Mapping, path: str | Path, indent: int = 1) -> Path:
-    """Write a JSON document, refusing NaN and infinities (they are not JSON)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=indent, allow_nan=False) + "\n")
+    """Write a JSON document, refusing NaN and infinities (they are not JSON). A result is never lost to
+    the file system: when `path` cannot be written, the document goes to a temporary file and the error
+    (a `MultiHyRLError`) names both."""
+    import tempfile
+
+    from .errors import MultiHyRLError
+
+    path, text = Path(path), json.dumps(doc, indent=indent, allow_nan=False) + "\n"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    except OSError as exc:
+        fd, kept = tempfile.mkstemp(prefix="multihyrl-", suffix=".json")
+        with open(fd, "w") as f:
+            f.write(text)
+        raise MultiHyRLError(f"cannot write '{path}' ({exc.strerror or exc}); the result is in '{kept}'") from None
     return path
 
 

@@ -40,13 +40,14 @@ from typing import TYPE_CHECKING
 
 from . import __version__
 from .config import PAPER, EnvConfig, config_from_dict
-from .errors import MultiHyRLError
+from .errors import MultiHyRLError, TrainingInterrupted
 from .experiments import HYBRID_FAMILIES
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
 from .hybrid.policies import FAR_START_HEADINGS, Clutter, Pursuit, Sway
 from .hybrid.supervisor import E_P_CAP, TURN_BAND
 from .learning.ppo import PPOConfig
+from .parsing import check_config, ranged
 
 if TYPE_CHECKING:
     from .learning.train import StopSignals
@@ -98,9 +99,10 @@ class HybridTraining:
 
     ppo: PPOConfig = field(default_factory=PPOConfig)
     set_barrier: str = "inside"  # `hybrid.policies.SET_BARRIERS`
-    critical_start_fraction: float = 0.0
+    critical_start_fraction: float = ranged(0.0, 0, maximum=1)
     clutter: Clutter = field(default_factory=lambda: Clutter(max_partners=3))
-    snapshot_every: int = 32  # updates between saved snapshots (`DIR/piQ/snapshots/`, read by pi_curve; 0: none)
+    # updates between saved snapshots (`DIR/piQ/snapshots/`, read by pi_curve; 0: none)
+    snapshot_every: int = ranged(32, 0)
     # then these, in turn, each from the last's weights (`DIR/piQ/tune-K/`); () for the base run alone
     fine_tunes: tuple[FineTune, ...] = field(default_factory=lambda: SHIPPED_FINE_TUNES)
 
@@ -109,11 +111,11 @@ class HybridTraining:
 class RandomLayoutsConfig:
     """Fresh random (O1)-(O3) layouts (`experiments.random_layouts`), none used for any choice."""
 
-    n_layouts: int = 33
-    first_seed: int = 7001
-    min_obstacles: int = 6
-    max_obstacles: int = 12
-    within: float = 6.0
+    n_layouts: int = ranged(33, 0)
+    first_seed: int = ranged(7001, 0)
+    min_obstacles: int = ranged(6, 1)
+    max_obstacles: int = ranged(12, 1)
+    within: float = ranged(6.0, 0, exclusive=True)
     ics: str = "circle:7:40"
 
 
@@ -136,17 +138,17 @@ class ExperimentsConfig:
     paper_ics: str = "paper"  # starts of fig3 / fig6 / fig9: "paper" (each layout's own) or an --ics spec
     fig6_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     fig9: bool = True
-    fig8_runs: int = 200
-    fig8_gif_fps: float = 5.0
+    fig8_runs: int = ranged(200, 0)
+    fig8_gif_fps: float = ranged(5.0, 0, exclusive=True)
     random_layouts: RandomLayoutsConfig = field(default_factory=RandomLayoutsConfig)
     # the same layouts from starts facing away from p*, over `away_horizon_s` (turning round takes time)
     random_layouts_away: RandomLayoutsConfig = field(default_factory=lambda: RandomLayoutsConfig(
         ics="circle:7:40:0:3.141592653589793"))
-    away_horizon_s: float = 20.0
+    away_horizon_s: float = ranged(20.0, 0, exclusive=True)
     # App. C.3: capture the flag, the pipeline's MultiHyRL (blue) against its normal agent (red), bases swapped in
     # half of the games (`multihyrl.ctf`); `ctf_games` 0 for none
-    ctf_games: int = 200
-    ctf_seconds: float = 250.0
+    ctf_games: int = ranged(200, 0)
+    ctf_seconds: float = ranged(250.0, 0, exclusive=True)
     ctf_noise: tuple[tuple[float, float], ...] = ((0.2, 0.0), (0.0, 0.0))
     # pi_curve: MultiHyRL from the pi stages' snapshots, update by update, on other random layouts
     pi_curve: RandomLayoutsConfig = field(default_factory=lambda: RandomLayoutsConfig(
@@ -156,9 +158,10 @@ class ExperimentsConfig:
     robustness_budgets: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.1, 0.0), (0.2, 0.0))
     robustness_ics: str = "circle:7:20"
     compare: tuple[str, ...] = ("hybrid", "authors-hybrid")
-    turn_band: float = TURN_BAND  # radians: every MultiHyRL agent's turn band (docs/METHOD.md §10.1; 0: the paper's)
+    # radians: every MultiHyRL agent's turn band (docs/METHOD.md §10.1; 0: the paper's)
+    turn_band: float = ranged(TURN_BAND, 0, maximum=math.pi)
     # metres: every MultiHyRL agent's distance cap (docs/METHOD.md §10.2; 0: off), by default the default `hybrid`'s
-    e_p_cap: float = float(HYBRID_FAMILIES["hybrid"]["e_p_cap"])
+    e_p_cap: float = ranged(float(HYBRID_FAMILIES["hybrid"]["e_p_cap"]), 0)
 
 
 @dataclass(frozen=True)
@@ -167,19 +170,20 @@ class ReproduceConfig:
     `n_res` also sets the networks' input, its `obstacle_radius` the canonical obstacle and the
     partition); the PPO configs' own `env` / `layout` / `network.n_res` are overwritten from it."""
 
-    seed: int = 0
+    seed: int = ranged(0, 0)
     env: EnvConfig = PAPER
-    checkpoint_every: int = 10  # PPO updates between a training stage's checkpoints
-    side_by_side: int = 2  # training stages whose inputs are ready run in this many threads at once (1: in turn)
+    checkpoint_every: int = ranged(10, 1)  # PPO updates between a training stage's checkpoints
+    # training stages whose inputs are ready run in this many threads at once (1: in turn)
+    side_by_side: int = ranged(2, 1)
     normal: PPOConfig = field(default_factory=PPOConfig)
-    check_episodes: int = 300
+    check_episodes: int = ranged(300, 1)
     critical: CriticalConfig = field(default_factory=CriticalConfig)
     partition: PartitionConfig = field(default_factory=PartitionConfig)
     pi0: HybridTraining = field(default_factory=HybridTraining)
     pi1: HybridTraining = field(default_factory=HybridTraining)
-    pi_seeds: int = 1  # PPO seeds per pi_q; more than 1 adds the `select` stage
+    pi_seeds: int = ranged(1, 1)  # PPO seeds per pi_q; more than 1 adds the `select` stage
     # K: pi_0 trains with PPO seed `seed` + 2K, pi_1 with `seed` + 2K + 1 (a seed study's K-th training seed)
-    training_seed: int = 0
+    training_seed: int = ranged(0, 0)
     # where the normal agent, critical points and sets come from: "train" (the chain's own stages), "shipped"
     # (the package's files, copied), or a finished run folder whose stages are copied; "" is "train" for one
     # chain and "shipped" for a seed study
@@ -212,7 +216,8 @@ QUICK = ReproduceConfig(
     experiments=ExperimentsConfig(
         paper_ics="circle:7:4", fig6_seeds=(0,), fig8_runs=2, fig8_gif_fps=0.5,
         random_layouts=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4"),
-        random_layouts_away=RandomLayoutsConfig(n_layouts=0), ctf_games=0,
+        random_layouts_away=RandomLayoutsConfig(n_layouts=1, ics="circle:7:4:0:3.141592653589793"), ctf_games=2,
+        ctf_seconds=3.0, ctf_noise=((0.2, 0.0),),
         pi_curve=RandomLayoutsConfig(n_layouts=1, first_seed=6001, ics="circle:7:2"),
         robustness_attacks=("square",), robustness_budgets=((0.2, 0.0),), robustness_ics="circle:7:4", compare=()))
 """`--quick`: tiny budgets end to end (a smoke test of the chain, not a result)."""
@@ -232,6 +237,10 @@ def load_config(path: str | Path | None, quick: bool = False, seed: int | None =
             raise MultiHyRLError(f"--config '{path}': not a valid reproduce config ({exc})") from None
     if seed is not None:
         base = dataclasses.replace(base, seed=seed)
+    check_config(base, f"--config '{path}'" if path is not None else "reproduce")
+    if any(not isinstance(k, int) or isinstance(k, bool) or k < 0 for k in base.seeds) or len(set(base.seeds)) != len(
+            base.seeds):
+        raise MultiHyRLError(f"seeds must be distinct integers >= 0, got {list(base.seeds)}")
     return base
 
 
@@ -330,9 +339,35 @@ SHIPPED_UPSTREAM = {"normal": ("normal", ("agent.npz", "agent.json", "curve.csv"
 
 
 def upstream_of(cfg: ReproduceConfig) -> str:
-    """Where the upstream stages come from: `cfg.upstream`, or by default "train" for one chain and
-    "shipped" for a seed study (so that the PPO seed of pi_q is the one thing that varies)."""
-    return cfg.upstream or ("shipped" if cfg.seeds else "train")
+    """Where the upstream stages come from: `cfg.upstream`, or by default "train" for one chain and, for a
+    seed study, "shipped" when its normal agent and critical points have the shipped ones' settings (else
+    "train": the study trains them once, `study.run_study`)."""
+    return cfg.upstream or ("shipped" if cfg.seeds and has_shipped_upstream_settings(cfg) else "train")
+
+
+def has_shipped_upstream_settings(cfg: ReproduceConfig) -> bool:
+    """Whether the normal agent's and Algorithm 1's settings are those the shipped files were made with."""
+    return cfg.env == PAPER and cfg.normal == PPOConfig() and cfg.critical == CriticalConfig()
+
+
+def copies_upstream(cfg: ReproduceConfig, stage: str) -> bool:
+    """Whether an upstream stage copies its files instead of computing them: never with "train"; the normal
+    agent and the critical points always otherwise (refused when the configuration asks for other settings
+    than the source's); the sets only when the partition's settings are the source's, else they are built
+    from the copied critical points (e.g. the paper's own sets, Sec. 4.3's text, from the shipped points)."""
+    source = upstream_of(cfg)
+    if source == "train" or stage not in UPSTREAM:
+        return False
+    if source == "shipped":
+        if not has_shipped_upstream_settings(cfg):
+            raise MultiHyRLError("upstream 'shipped': the shipped normal agent and critical points were made with the "
+                                 "default settings and the paper's environment; set upstream = \"train\" to compute "
+                                 "them with yours")
+        return stage != "partition" or cfg.partition == PartitionConfig()
+    if stage != "partition":
+        return True
+    theirs = _read_json(Path(source) / "config.json").get("partition")
+    return theirs == json.loads(json.dumps(dataclasses.asdict(cfg.partition)))
 
 
 def upstream_files(cfg: ReproduceConfig, stage: str) -> list[Path]:
@@ -353,19 +388,19 @@ def upstream_files(cfg: ReproduceConfig, stage: str) -> list[Path]:
 def _upstream_key(cfg: ReproduceConfig, stage: str) -> tuple:
     """An upstream stage's key part: nothing when it trains (keys as before the field existed), else
     the source and the SHA-256 of every file it copies."""
-    if upstream_of(cfg) == "train":
+    if not copies_upstream(cfg, stage):
         return ()
     return (upstream_of(cfg), {p.name: file_sha256(p) for p in upstream_files(cfg, stage)})
 
 
 def _copy_upstream(ctx: Context, stage: str) -> bool:
     """Copy an upstream stage's files into its folder; False when the stage is to be computed."""
-    if upstream_of(ctx.cfg) == "train":
+    if not copies_upstream(ctx.cfg, stage):
         return False
     for path in upstream_files(ctx.cfg, stage):
         if not path.exists():
             raise MultiHyRLError(f"upstream '{upstream_of(ctx.cfg)}': missing file {path}")
-        target = ctx.dir(stage) / path.relative_to(path.parents[0])
+        target = ctx.dir(stage) / path.name
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(path, target)
     return True
@@ -834,6 +869,7 @@ def _enabled(stage: Stage, cfg: ReproduceConfig) -> bool:
             "select": cfg.pi_seeds > 1,
             "random_layouts": x.random_layouts.n_layouts > 0, "pi_curve": x.pi_curve.n_layouts > 0,
             "random_layouts_away": x.random_layouts_away.n_layouts > 0, "ctf": x.ctf_games > 0,
+            "robustness": bool(x.robustness_attacks),
             }.get(stage.name, True)
 
 
@@ -1025,8 +1061,9 @@ def run_side_by_side(jobs: list[StageJob], ctx: Context, log=print) -> list[tupl
             while pending:
                 done, pending = wait(pending, return_when=FIRST_EXCEPTION)
                 for f in done:
-                    if f.exception() is not None:
-                        log(f"[reproduce] {name_of[f]}: failed ({type(f.exception()).__name__}: {f.exception()}); "
+                    if (exc := f.exception()) is not None:
+                        what = "stopped" if isinstance(exc, TrainingInterrupted) else "failed"
+                        log(f"[reproduce] {name_of[f]}: {what} ({type(exc).__name__}: {exc}); "
                             f"{', '.join(name_of[p] for p in pending) or 'nothing'} still running")
         except KeyboardInterrupt:
             stop.signum = signal.SIGINT

@@ -28,15 +28,16 @@ def seed_dir(out: str | Path, seed: int) -> Path:
     return Path(out) / f"seed-{seed}"
 
 
-def seed_config(cfg: ReproduceConfig, seed: int) -> ReproduceConfig:
+def seed_config(cfg: ReproduceConfig, seed: int, upstream: str | None = None) -> ReproduceConfig:
     """One seed's `reproduce` configuration: the study's, with `training_seed = seed`, no `seeds`, the
-    study's upstream spelled out, and the experiments of the study's headline numbers (not Fig. 3, which
-    shows the normal agent only, nor `pi_curve`). The `compare` agents (the references) are evaluated with
-    the first seed of the study only: their numbers do not depend on the training seed."""
+    study's upstream spelled out (`upstream`, default `upstream_of(cfg)`), and the experiments of the
+    study's headline numbers (not Fig. 3, which shows the normal agent only, nor `pi_curve`). The `compare`
+    agents (the references) are evaluated with the first seed only: they do not depend on the training seed."""
     x = cfg.experiments
     experiments = dataclasses.replace(x, fig3=False, pi_curve=dataclasses.replace(x.pi_curve, n_layouts=0),
                                       compare=x.compare if seed == cfg.seeds[0] else ())
-    return dataclasses.replace(cfg, seeds=(), training_seed=seed, upstream=upstream_of(cfg), experiments=experiments)
+    return dataclasses.replace(cfg, seeds=(), training_seed=seed, upstream=upstream or upstream_of(cfg),
+                               experiments=experiments)
 
 
 def _check(cfg: ReproduceConfig) -> None:
@@ -62,10 +63,17 @@ def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, l
     with folder_lock(out, "multihyrl reproduce --seeds"):
         (out / "study.json").write_text(json.dumps({"format": "multihyrl-study/1", "seeds": list(cfg.seeds),
                                                     "config": cfg.to_json()}, indent=1) + "\n")
+        upstream = upstream_of(cfg)
+        if upstream == "train":  # trained once, then copied into every seed's folder
+            log(f"[study] the upstream (normal agent, critical points, sets) in {out / 'upstream'}")
+            reproduce(out / "upstream", dataclasses.replace(cfg, seeds=(), upstream="train"), until="partition",
+                      progress=progress, log=log)
+            upstream = str(out / "upstream")
         for seed in cfg.seeds:
             log(f"[study] training seed {seed} ({cfg.seeds.index(seed) + 1} of {len(cfg.seeds)}) in "
                 f"{seed_dir(out, seed)}")
-            results[seed] = reproduce(seed_dir(out, seed), seed_config(cfg, seed), progress=progress, log=log)
+            results[seed] = reproduce(seed_dir(out, seed), seed_config(cfg, seed, upstream), progress=progress,
+                                      log=log)
             path = write_study_report(out, cfg)
             log(f"[study] seed {seed} done; wrote {path}")
     return {"report": str(path), "seeds": results}
@@ -156,3 +164,45 @@ def format_status(out: str | Path, rows: list[TrainingStatus], side_by_side: int
                  + ("unknown (no update measured yet)" if left is None else
                     f"about {left / 3600:.1f} h at {side_by_side} side by side"))
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- shipping the seeds
+def finished_seeds(out: str | Path, cfg: ReproduceConfig) -> list[int]:
+    """The study's seeds whose pi stages both finished (their `stage.json` written)."""
+    return [s for s in cfg.seeds if all((seed_dir(out, s) / f"pi{q}" / "stage.json").exists() for q in (0, 1))]
+
+
+def ship_seeds(out: str | Path, cfg: ReproduceConfig, family: str, dest: str | Path | None = None) -> list[Path]:
+    """Copy each finished seed's final pi_0 / pi_1 (agent, sidecar, every part's curve.csv, the base run's
+    curve.png) to `dest/FAMILY/seed-K/piQ/` (default the package's `artifacts.SEEDS`), where `FAMILY@K` finds
+    them. A seed whose pair is already shipped under another name (`artifacts.SEED_ZERO`) is checked against
+    it instead: the same parameters, or an error."""
+    import shutil
+
+    from .artifacts import SEED_ZERO, SEEDS, agent_path
+    from .learning.checkpoint import read_sidecar
+    from .reproduce import Context, final_pi, pi_dir
+
+    dest = Path(dest) if dest is not None else SEEDS
+    written = []
+    for seed in finished_seeds(out, cfg):
+        scfg = seed_config(cfg, seed)
+        ctx = Context(scfg, seed_dir(out, seed), progress=False)
+        for q in (0, 1):
+            final = final_pi(ctx, q, pi_seeds(scfg, q)[0])
+            if seed == 0 and (name := SEED_ZERO.get(f"{family}.pi{q}")):
+                ours, theirs = (read_sidecar(p)["params_sha256"] for p in (final / "agent.npz", agent_path(name)))
+                if ours != theirs:
+                    raise MultiHyRLError(f"seed 0's pi_{q} in '{out}' is not the shipped '{name}' (another CPU or "
+                                         "code computes other bits: docs/NOTES.md)")
+                continue
+            here = dest / family / f"seed-{seed}" / f"pi{q}"
+            here.mkdir(parents=True, exist_ok=True)
+            for name in ("agent.npz", "agent.json"):
+                shutil.copy2(final / name, here / name)
+            base = pi_dir(ctx, q, pi_seeds(scfg, q)[0])
+            shutil.copy2(base / "curve.png", here / "curve.png")
+            for part in [base, *sorted(base.glob("tune-*"))]:
+                shutil.copy2(part / "curve.csv", here / f"curve-{part.name if part != base else 'base'}.csv")
+            written.append(here)
+    return written

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -161,18 +160,32 @@ class Aggregate:
     iqm_ci: tuple[float, float]
 
 
+class seeded_numpy:
+    """`with seeded_numpy(seed):` NumPy's global generator seeded for the block and restored after it:
+    rliable's `StratifiedBootstrap` resamples with `np.random.choice` (the `random_state` it takes goes to
+    `arch`, which no longer uses it), so this is what makes its intervals repeatable."""
+
+    def __init__(self, seed: int):
+        self.seed = seed
+
+    def __enter__(self) -> None:
+        self._state = np.random.get_state()
+        np.random.seed(self.seed)
+
+    def __exit__(self, *exc) -> None:
+        np.random.set_state(self._state)
+
+
 def aggregate(values: list[float], reps: int = 20_000, seed: int = 0) -> Aggregate:
     """Median and IQM over runs (`values`, one per training seed) with `rliable`'s stratified-bootstrap
-    95% intervals (one task: the runs are resampled)."""
+    95% percentile intervals (one task: the runs are resampled), seeded (`seeded_numpy`)."""
     from rliable import library as rly
     from rliable import metrics
 
     scores = np.asarray(values, float).reshape(-1, 1)
     func = lambda x: np.array([np.median(x[:, 0]), metrics.aggregate_iqm(x)])  # noqa: E731
-    with warnings.catch_warnings():  # rliable hands `arch` a RandomState, which `arch` warns is deprecated
-        warnings.filterwarnings("ignore", message="random_state is deprecated")
-        point, ci = rly.get_interval_estimates({"m": scores}, func, reps=reps,
-                                               random_state=np.random.RandomState(seed))
+    with seeded_numpy(seed):
+        point, ci = rly.get_interval_estimates({"m": scores}, func, reps=reps)
     (med, iqm), (lo, hi) = point["m"], ci["m"]
     return Aggregate(len(values), float(med), (float(lo[0]), float(hi[0])), float(iqm), (float(lo[1]), float(hi[1])))
 
@@ -339,7 +352,8 @@ def plot_profile(out: Path, cfg: ReproduceConfig, references: dict[str, Headline
         if r is not None and len(r) == len(runs[0]):
             scores[f"{name} (one run)"] = r[None]
     taus = np.linspace(0.8, 1.0, 41)
-    profiles, cis = rly.create_performance_profile(scores, taus, reps=2000)
+    with seeded_numpy(0):
+        profiles, cis = rly.create_performance_profile(scores, taus, reps=2000)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax,

@@ -41,25 +41,25 @@ class PPOConfig:
     Each scalar field can be overridden on the command line with `--set FIELD=VALUE`.
     """
 
-    total_steps: int = _hp(5_000_000, "env steps in all (rounded up to whole rollouts)")
-    n_envs: int = _hp(8, "parallel environments per rollout")
-    n_steps: int = _hp(2048, "steps per environment per rollout")
-    n_epochs: int = _hp(10, "passes over each rollout")
-    minibatch_size: int = _hp(64, "transitions per gradient step (must divide n_envs * n_steps)")
-    learning_rate: float = _hp(1e-4, "Adam step size (Table 1)")
-    adam_eps: float = _hp(1e-5, "Adam epsilon")
-    gamma: float = _hp(0.99, "discount factor")
-    gae_lambda: float = _hp(0.95, "GAE lambda")
-    clip_range: float = _hp(0.2, "PPO ratio clip")
-    ent_coef: float = _hp(0.001, "entropy bonus weight")
-    vf_coef: float = _hp(0.5, "value loss weight")
-    max_grad_norm: float = _hp(0.5, "global gradient-norm clip")
+    total_steps: int = _hp(5_000_000, "env steps in all (rounded up to whole rollouts)", 1)
+    n_envs: int = _hp(8, "parallel environments per rollout", 1)
+    n_steps: int = _hp(2048, "steps per environment per rollout", 1)
+    n_epochs: int = _hp(10, "passes over each rollout", 1)
+    minibatch_size: int = _hp(64, "transitions per gradient step (must divide n_envs * n_steps)", 1)
+    learning_rate: float = _hp(1e-4, "Adam step size (Table 1)", 0, exclusive=True)
+    adam_eps: float = _hp(1e-5, "Adam epsilon", 0, exclusive=True)
+    gamma: float = _hp(0.99, "discount factor", 0, maximum=1)
+    gae_lambda: float = _hp(0.95, "GAE lambda", 0, maximum=1)
+    clip_range: float = _hp(0.2, "PPO ratio clip", 0, exclusive=True)
+    ent_coef: float = _hp(0.001, "entropy bonus weight", 0)
+    vf_coef: float = _hp(0.5, "value loss weight", 0)
+    max_grad_norm: float = _hp(0.5, "global gradient-norm clip", 0, exclusive=True)
     normalize_advantage: bool = _hp(True, "normalise advantages per minibatch")
     layout: str = _hp("canonical", "training layout (a name or file)")
     obs_noise_p: float = _hp(0.0, "uniform position noise on the observation in training, |dp_x|, |dp_y| <= this "
-                                  "(the noise-trained baseline: 0.2)")
+                                  "(the noise-trained baseline: 0.2)", 0)
     obs_noise_xi: float = _hp(0.0, "uniform heading noise on the observation in training, |dtheta| <= this "
-                                   "(the noise-trained baseline: 0.1)")
+                                   "(the noise-trained baseline: 0.1)", 0)
     network: NetworkConfig = field(default_factory=NetworkConfig)
     env: EnvConfig = PAPER
 

@@ -9,6 +9,9 @@ Output folder layout:
     snapshots/agent-uNNNNN.npz the agent after update NNNNN, every `snapshot_every` updates
                               (0: none); candidates for model selection (`multihyrl select`)
 
+A K-seed run (`multi_seed`: K seeds vmapped in one jitted update) keeps the one checkpoint/ and
+writes each seed's agent.*, curve.* and snapshots/ to OUT/seed-S/ instead.
+
 Stopping: Ctrl-C (KeyboardInterrupt) abandons the update in flight; SIGTERM and SIGHUP let it
 finish. Either way the checkpoint and curve.csv are written for the same last completed update
 (curve.csv first, then the checkpoint, each replaced atomically), so a resumed run repeats the
@@ -61,6 +64,7 @@ class Trainer:
     config_key: str = "ppo_config"  # the sidecar key the config is recorded under
     log_fields: tuple[str, ...] = ("mean_return", "reached_fraction", "touched_fraction")
     plot: Callable | None = None  # (rows, out, title); default: plot_curve
+    stacked: bool = False  # K seeds in one runner, leaves with a leading seed axis (`multi_seed.vmapped`)
 
 
 def ppo_trainer(cfg: PPOConfig, task: Task | None = None, init_from=None) -> Trainer:
@@ -161,10 +165,11 @@ def run_training(cfg: PPOConfig, seed: int, out: str | Path, *, task: Task | Non
     return drive(ppo_trainer(cfg, task, init_from), seed, out, **kwargs)
 
 
-def drive(trainer: Trainer, seed: int, out: str | Path, *, command: str = "", **kwargs) -> Path:
+def drive(trainer: Trainer, seed, out: str | Path, *, command: str = "", **kwargs):
     """Run `trainer` from `seed` into `out` (the module docstring's folder): progress, curve,
     checkpoints, snapshots, resume. `out` is locked while it runs (`files.folder_lock`): a second
-    training or `reproduce` on it is refused.
+    training or `reproduce` on it is refused. Returns the saved model's path; for a K-seed trainer
+    (`trainer.stacked`), `seed` is the tuple of seeds and the list of the K paths is returned.
 
     Raises `TrainingInterrupted` after SIGTERM/SIGHUP and re-raises KeyboardInterrupt, both once
     the checkpoint of the last completed update is written. `stop`: a `StopSignals` entered by
@@ -174,9 +179,14 @@ def drive(trainer: Trainer, seed: int, out: str | Path, *, command: str = "", **
         return _drive(trainer, seed, out, command=command, **kwargs)
 
 
-def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
+def _update_of(runner) -> int:
+    """The updates a runner has done (a K-seed runner's seeds are all at the same one)."""
+    return int(np.asarray(runner.update).flat[0])
+
+
+def _drive(trainer: Trainer, seed, out: str | Path, *, resume: bool = False, checkpoint_every: int = 10,
            snapshot_every: int = 0, name: str = "normal", command: str = "", progress: bool = True,
-           extra_meta: dict | None = None, stop: StopSignals | None = None) -> Path:
+           extra_meta: dict | None = None, stop: StopSignals | None = None):
     from tqdm import tqdm
 
     out = Path(out)
@@ -185,9 +195,14 @@ def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False
     fields = list(BOOKKEEPING + trainer.metrics)
     plot = trainer.plot or plot_curve
     n_updates, rollout = trainer.n_updates, trainer.rollout_size
-    key = jax.random.PRNGKey(seed)
-    rows: list[dict] = []
-    run_meta = {"config": trainer.config, "seed": seed, "name": name}
+    # a K-seed trainer (`multi_seed.vmapped`): its runner's leaves have a leading seed axis, seed
+    # S's agent and curve go to OUT/seed-S; a single-seed one writes them to OUT itself
+    seeds = tuple(int(s) for s in seed) if trainer.stacked else (seed,)
+    folders = [out / f"seed-{s}" for s in seeds] if trainer.stacked else [out]
+    key = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds]) if trainer.stacked else jax.random.PRNGKey(seed)
+    seed_key = "seeds" if trainer.stacked else "seed"
+    rows: list[list[dict]] = [[] for _ in folders]
+    run_meta = {"config": trainer.config, seed_key: list(seeds) if trainer.stacked else seed, "name": name}
     if has_run(ckpt):
         if not resume:
             raise CheckpointError(f"'{out}' already holds a training run; pass --resume to continue it "
@@ -199,32 +214,46 @@ def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False
         if same(info.get("config")) != same(run_meta["config"]):
             raise CheckpointError(f"cannot resume '{out}': its config differs from this command's "
                                   f"(only --steps may change)")
-        if int(runner.update) > n_updates:
-            raise CheckpointError(f"cannot resume '{out}': its checkpoint is at update {int(runner.update)}, "
+        if _update_of(runner) > n_updates:
+            raise CheckpointError(f"cannot resume '{out}': its checkpoint is at update {_update_of(runner)}, "
                                   f"past this command's {n_updates} updates (--steps may grow, not shrink)")
-        for key in ("seed", "name"):
-            if info.get(key) != run_meta[key]:
-                raise CheckpointError(f"cannot resume '{out}': its {key} differs from this command's "
-                                      f"({info.get(key)!r} vs {run_meta[key]!r})")
+        for field in (seed_key, "name"):
+            if info.get(field) != run_meta[field]:
+                verb = "differ" if field == "seeds" else "differs"
+                raise CheckpointError(f"cannot resume '{out}': its {field} {verb} from this command's "
+                                      f"({info.get(field)!r} vs {run_meta[field]!r})")
         # curve.csv is written before the checkpoint, so it may run ahead (rows dropped here and
         # recomputed identically) but never behind
-        rows = [r for r in read_curve(out / "curve.csv") if r["update"] <= int(runner.update)]
-        if [r["update"] for r in rows] != list(range(1, int(runner.update) + 1)):
-            raise CheckpointError(f"cannot resume '{out}': the checkpoint is at update {int(runner.update)} but "
-                                  f"curve.csv does not hold updates 1-{int(runner.update)} "
-                                  f"(a checkpoint from a version that wrote them apart?)")
+        done = _update_of(runner)
+        for folder, kept in zip(folders, rows):
+            kept.extend(r for r in read_curve(folder / "curve.csv") if r["update"] <= done)
+            if [r["update"] for r in kept] != list(range(1, done + 1)):
+                raise CheckpointError(f"cannot resume '{out}': the checkpoint is at update {done} but "
+                                      f"{(folder / 'curve.csv').relative_to(out)} does not hold updates 1-{done} "
+                                      f"(a checkpoint from a version that wrote them apart?)")
     elif resume:
         raise CheckpointError(f"nothing to resume in '{out}' (no checkpoint/run.json)")
     else:
         runner = init(key)
-    out.mkdir(parents=True, exist_ok=True)
-    start = int(runner.update)
-    wall0 = rows[-1]["wall_s"] if rows else 0.0
+    for folder in folders:
+        folder.mkdir(parents=True, exist_ok=True)
+    start = _update_of(runner)
+    wall0 = rows[0][-1]["wall_s"] if rows[0] else 0.0
 
-    def meta() -> dict:
-        return {"name": name, "seed": seed, "steps": int(runner.update) * rollout,
-                "updates": int(runner.update), trainer.config_key: run_meta["config"], "command": command,
-                **(extra_meta or {})}
+    def meta(i: int) -> dict:
+        together = {"trained_with_seeds": list(seeds)} if trainer.stacked else {}
+        return {"name": name, "seed": seeds[i], "steps": _update_of(runner) * rollout,
+                "updates": _update_of(runner), trainer.config_key: run_meta["config"], "command": command,
+                **together, **(extra_meta or {})}
+
+    def params(i: int):
+        """Seed i's parameters."""
+        return jax.tree_util.tree_map(lambda x: x[i], runner.params) if trainer.stacked else runner.params
+
+    def save_all(path: str, snapshot: bool = False) -> list[Path]:
+        """Every seed's model as `FOLDER/path`, a snapshot's sidecar naming its run folder."""
+        return [trainer.save(folder / path, params(i), **meta(i),
+                             **({"snapshot_of": str(folder)} if snapshot else {})) for i, folder in enumerate(folders)]
 
     drawn = [-math.inf]  # when curve.png was last drawn (perf_counter)
 
@@ -232,18 +261,22 @@ def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False
         """curve.csv then the run checkpoint, both for `runner`'s update; returns that update. curve.png
         is redrawn at the run's last checkpoint (end, stop, error) and at a periodic one only when the
         last drawing is `CURVE_REDRAW_SECONDS` old (a tiny run would spend most of its time plotting)."""
-        done = int(runner.update)
-        kept = [r for r in rows if r["update"] <= done]
-        _write_curve(out / "curve.csv", kept, fields)
+        done = _update_of(runner)
+        kept = [[r for r in seed_rows if r["update"] <= done] for seed_rows in rows]
+        for folder, seed_kept in zip(folders, kept):
+            _write_curve(folder / "curve.csv", seed_kept, fields)
         save_run(ckpt, runner, **run_meta, update=done)
         if last or time.perf_counter() - drawn[0] >= CURVE_REDRAW_SECONDS:
             with FIGURE_LOCK:  # trainings side by side draw their curves from two threads
-                plot(kept, out / "curve.png", f"{name} (seed {seed})")
+                for folder, s, seed_kept in zip(folders, seeds, kept):
+                    plot(seed_kept, folder / "curve.png", f"{name} (seed {s})")
             drawn[0] = time.perf_counter()
         return done
 
-    bar = tqdm(total=n_updates * rollout, initial=start * rollout, unit="step",
-               unit_scale=True, disable=not progress, desc=f"train {name}", dynamic_ncols=True)
+    label = name if not trainer.stacked else f"{name} x{len(seeds)} seeds"
+    steps_per_update = rollout * len(seeds)  # of all seeds together
+    bar = tqdm(total=n_updates * steps_per_update, initial=start * steps_per_update, unit="step",
+               unit_scale=True, disable=not progress, desc=f"train {label}", dynamic_ncols=True)
     t_last = time.perf_counter()
     owns_stop = stop is None
     stop = stop or StopSignals()
@@ -253,22 +286,26 @@ def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False
                 # `runner` stays the last completed update until its curve row is in `rows`:
                 # whatever interrupts this block, checkpoint() saves a state and a curve that agree
                 new_runner, metrics = update(runner)
-                metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                metrics = jax.device_get(metrics)
+                per_seed = [{k: float(v[i]) for k, v in metrics.items()} for i in range(len(seeds))] \
+                    if trainer.stacked else [{k: float(v) for k, v in metrics.items()}]
                 now = time.perf_counter()
                 dt, t_last = now - t_last, now
                 wall0 += dt
-                rows.append({"update": u + 1, "steps": (u + 1) * rollout, "wall_s": round(wall0, 3),
-                             "env_steps_per_s": rollout / dt, **{k: metrics[k] for k in trainer.metrics}})
+                for seed_rows, m in zip(rows, per_seed):
+                    seed_rows.append({"update": u + 1, "steps": (u + 1) * rollout, "wall_s": round(wall0, 3),
+                                      "env_steps_per_s": rollout / dt, **{k: m[k] for k in trainer.metrics}})
                 runner = new_runner
-                bar.update(rollout)
-                shown = {_short(k): metrics[k] for k in trainer.log_fields}
-                bar.set_postfix(sps=f"{rollout / dt:,.0f}", **{k: f"{v:.2f}" for k, v in shown.items()})
+                bar.update(steps_per_update)
+                # a K-seed run shows the mean over its seeds
+                shown = {_short(k): sum(m[k] for m in per_seed) / len(per_seed) for k in trainer.log_fields}
+                bar.set_postfix(sps=f"{steps_per_update / dt:,.0f}", **{k: f"{v:.2f}" for k, v in shown.items()})
                 if not progress:  # one log line per update instead of the bar
-                    print(f"{name}: update {u + 1}/{n_updates} steps {(u + 1) * rollout} sps {rollout / dt:.0f} "
-                          + " ".join(f"{k} {v:.3f}" for k, v in shown.items()), flush=True)
+                    print(f"{label}: update {u + 1}/{n_updates} steps {(u + 1) * rollout} "
+                          f"sps {steps_per_update / dt:.0f} " + " ".join(f"{k} {v:.3f}" for k, v in shown.items()),
+                          flush=True)
                 if snapshot_every and (u + 1) % snapshot_every == 0:
-                    trainer.save(out / "snapshots" / f"agent-u{u + 1:05d}.npz", runner.params, **meta(),
-                                 snapshot_of=str(out))
+                    save_all(f"snapshots/agent-u{u + 1:05d}.npz", snapshot=True)
                 saved = (u + 1) % checkpoint_every == 0
                 if saved:
                     checkpoint(last=stop.signum is not None)
@@ -281,7 +318,8 @@ def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False
             # a stop asked for during the last update: the run is complete, finish it
             bar.close()
             checkpoint()
-            return trainer.save(out / "agent.npz", runner.params, **meta())
+            paths = save_all("agent.npz")
+            return paths if trainer.stacked else paths[0]
     except TrainingInterrupted:
         raise
     except KeyboardInterrupt:
@@ -292,7 +330,7 @@ def _drive(trainer: Trainer, seed: int, out: str | Path, *, resume: bool = False
     except Exception:
         # e.g. the progress output failing on a terminal that hung up: keep the completed updates
         try:
-            if int(runner.update) > start:
+            if _update_of(runner) > start:
                 checkpoint()
             bar.close()
         except Exception:  # noqa: BLE001 - the original error is the one to report

@@ -58,6 +58,42 @@ def grid(setpoint, xmin, xmax, ymin, ymax, count: int) -> np.ndarray:
     return np.column_stack([xy, towards(setpoint, xy)]).astype(np.float32)
 
 
+def _is_header(fields: list[str]) -> bool:
+    """A CSV header names its columns: no field of it reads as a number (nan and inf do)."""
+    def numeric(v: str) -> bool:
+        try:
+            float(v)
+            return True
+        except ValueError:
+            return False
+
+    return not any(numeric(v.strip()) for v in fields)
+
+
+def csv_rows(text: str, path) -> list[list[float]]:
+    """The rows of a start file in CSV: blank lines and `#` comments skipped, one header line allowed first
+    (`x,y,theta`); every other line must be numbers, or the file is refused naming the line (never a row
+    silently dropped)."""
+    rows, first = [], True
+    for number_, line in enumerate(text.splitlines(), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        fields = line.split(",")
+        if first and _is_header(fields):
+            first = False
+            continue
+        first = False
+        try:
+            rows.append([float(v) for v in fields])
+        except ValueError:
+            raise MultiHyRLError(f"initial conditions '{path}', line {number_}: '{line.strip()}' is not "
+                                 "comma-separated numbers") from None
+        if len(rows[-1]) != len(rows[0]):
+            raise MultiHyRLError(f"initial conditions '{path}', line {number_}: {len(rows[-1])} value(s) where the "
+                                 f"first row has {len(rows[0])}")
+    return rows
+
+
 def from_file(setpoint, path: str | Path) -> np.ndarray:
     path = Path(path)
     try:
@@ -65,9 +101,7 @@ def from_file(setpoint, path: str | Path) -> np.ndarray:
     except OSError as exc:
         raise MultiHyRLError(f"cannot read initial conditions '{path}': {exc.strerror}") from None
     try:
-        rows = json.loads(text) if path.suffix.lower() == ".json" else [
-            [float(v) for v in line.split(",")] for line in text.splitlines()
-            if line.strip() and not line.lstrip().startswith("#") and not line[0].isalpha()]
+        rows = json.loads(text) if path.suffix.lower() == ".json" else csv_rows(text, path)
         arr = np.asarray(rows, np.float64)
     except (ValueError, TypeError) as exc:
         raise MultiHyRLError(f"initial conditions '{path}' are malformed ({exc})") from None
