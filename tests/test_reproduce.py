@@ -533,9 +533,9 @@ def test_pi_stage_is_train_hybrid_from_a_fresh_init_among_partners(quick, tmp_pa
 
 
 def test_a_seed_study_trains_each_seed_from_one_upstream_and_reports_over_the_seeds(quick, tmp_path):
-    """`reproduce --seeds` (docs/METHOD.md §17, "Seed study") with the fixture's run as the upstream: training seed 0 is the
-    fixture's own pi stages bit for bit, seed 1 trains pi_0 / pi_1 with PPO seeds 2 / 3 from the same sets; the
-    report aggregates over both; a second run trains nothing; `--status` reads it all done."""
+    """`reproduce --seeds` (docs/METHOD.md §17, "Seed study") with the fixture's run as the upstream: training
+    seed 0 is the fixture's own pi stages bit for bit, seed 1 trains pi_0 / pi_1 with PPO seeds 2 / 3 from the same
+    sets; the report aggregates over both; the seeds ship as FAMILY@K; a second run trains nothing."""
     from multihyrl.learning.checkpoint import read_sidecar
     from multihyrl.study import run_study, ship_seeds, study_status
     from multihyrl.study_report import Headline
