@@ -50,8 +50,8 @@ def _free_compiled_code():
     jax.clear_caches()
 
 
-LONGEST_MODULES = ("test_reproduce.py", "test_attacks.py", "test_policies.py", "test_ppo.py", "test_cli_pipeline.py",
-                   "test_stop_resume.py", "test_supervisor.py", "test_appendix_c.py")
+LONGEST_MODULES = ("test_reproduce.py", "test_attacks.py", "test_policies.py", "test_study_run.py", "test_ppo.py",
+                   "test_cli_pipeline.py", "test_stop_resume.py", "test_supervisor.py", "test_appendix_c.py")
 """Modules scheduled first, longest first (`pytest --durations`, 2026-12-20: 313, 150, 137, 89, 87, 60, 53, 45 s):
 `--dist loadfile --no-loadscope-reorder` (pyproject.toml) hands modules to the two workers in collection order, and a
 long one started last would run alone at the end while the other worker idles. Without `--no-loadscope-reorder`

@@ -115,8 +115,9 @@ def test_pi_curve_draws_the_compare_agents_on_the_same_episodes(quick, tmp_path)
 
     copy = tmp_path / "compare"
     shutil.copytree(quick, copy)
-    x = dataclasses.replace(R.QUICK.experiments, compare=("hybrid",), fig6_seeds=(),
-                            random_layouts=dataclasses.replace(R.QUICK.experiments.random_layouts, n_layouts=0))
+    x = dataclasses.replace(R.QUICK.experiments, compare=("hybrid",), fig6_seeds=(), ctf_games=0,
+                            random_layouts=dataclasses.replace(R.QUICK.experiments.random_layouts, n_layouts=0),
+                            random_layouts_away=dataclasses.replace(R.QUICK.experiments.random_layouts, n_layouts=0))
     result = R.reproduce(copy, dataclasses.replace(R.QUICK, experiments=x), until="pi_curve", progress=False,
                          log=_quiet)
     assert _ran(result) == ["fig8", "pi_curve"]  # the shipped agent joins App. C.1 and the curve's grid, nothing else
@@ -531,47 +532,3 @@ def test_pi_stage_is_train_hybrid_from_a_fresh_init_among_partners(quick, tmp_pa
     assert sorted(a.files) == sorted(b.files)
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
 
-
-def test_a_seed_study_trains_each_seed_from_one_upstream_and_reports_over_the_seeds(quick, tmp_path):
-    """`reproduce --seeds` (docs/METHOD.md §17, "Seed study") with the fixture's run as the upstream: training
-    seed 0 is the fixture's own pi stages bit for bit, seed 1 trains pi_0 / pi_1 with PPO seeds 2 / 3 from the same
-    sets; the report aggregates over both; the seeds ship as FAMILY@K; a second run trains nothing."""
-    from multihyrl.learning.checkpoint import read_sidecar
-    from multihyrl.study import run_study, ship_seeds, study_status
-    from multihyrl.study_report import Headline
-
-    x = dataclasses.replace(R.QUICK.experiments, fig9=False, fig8_runs=0, compare=(), ctf_games=0,
-                            random_layouts_away=dataclasses.replace(R.QUICK.experiments.random_layouts, n_layouts=0))
-    base_only = {f"pi{q}": dataclasses.replace(getattr(R.QUICK, f"pi{q}"), fine_tunes=()) for q in (0, 1)}
-    cfg = dataclasses.replace(R.QUICK, seeds=(1, 0), upstream=str(quick), experiments=x, **base_only)
-    out = tmp_path / "study"
-    result = run_study(out, cfg, progress=False, log=_quiet)
-    for seed, (s0, s1) in ((0, (0, 1)), (1, (2, 3))):
-        here = out / f"seed-{seed}"
-        assert (here / "partition" / "sets.npz").read_bytes() == (quick / "partition" / "sets.npz").read_bytes()
-        assert (here / "normal" / "agent.npz").read_bytes() == (quick / "normal" / "agent.npz").read_bytes()
-        assert read_sidecar(here / "pi0" / "agent.npz")["seed"] == s0
-        assert read_sidecar(here / "pi1" / "agent.npz")["seed"] == s1
-    for q in (0, 1):  # seed 0 is the chain's own pi stage (its base run, as no fine-tune is configured): the same bits
-        assert (read_sidecar(out / "seed-0" / f"pi{q}" / "agent.npz")["params_sha256"]
-                == read_sidecar(quick / f"pi{q}" / "agent.npz")["params_sha256"])
-    assert (read_sidecar(out / "seed-1" / "pi0" / "agent.npz")["params_sha256"]
-            != read_sidecar(out / "seed-0" / "pi0" / "agent.npz")["params_sha256"])
-    doc = json.loads((out / "study.json").read_text())
-    for seed in ("0", "1"):
-        h = Headline(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc["seeds"][seed].items()})
-        assert len(h.fig6_failures) == 1 and 0 <= h.fig6_failures[0] <= h.fig6_episodes
-        assert 0 <= h.random_failures <= h.random_episodes and h.strongest_attack == "square"
-        assert h.ctf_lead_noise is None and h.away_failures is None  # not run: not measured, not zero
-    assert doc["aggregates"]["random_failures"]["n"] == 2
-    assert result["report"] == str(out / "study.md") and "| seed 1 | seed 0 |" in (out / "study.md").read_text()
-    assert all(r.state == "done" for r in study_status(out, cfg))
-    shipped = ship_seeds(out, cfg, "quick", dest=tmp_path / "seeds")
-    assert sorted(str(p.relative_to(tmp_path / "seeds")) for p in shipped) == [
-        "quick/seed-0/pi0", "quick/seed-0/pi1", "quick/seed-1/pi0", "quick/seed-1/pi1"]
-    assert read_sidecar(tmp_path / "seeds" / "quick" / "seed-1" / "pi0" / "agent.npz")["seed"] == 2
-    assert (tmp_path / "seeds" / "quick" / "seed-1" / "pi0" / "curve-base.csv").exists()
-    with pytest.raises(MultiHyRLError, match="is not the shipped 'clutter-pi0'"):  # seed 0 of `hybrid` is checked
-        ship_seeds(out, cfg, "hybrid", dest=tmp_path / "seeds")
-    again = run_study(out, cfg, progress=False, log=_quiet)
-    assert all(not r["ran"] for res in again["seeds"].values() for r in res["stages"].values())

@@ -169,11 +169,11 @@ def test_status_reads_done_stopped_and_left_trainings_and_the_time_left(tmp_path
 
 # ----------------------------------------------------------------------------- report
 def test_the_aggregate_is_rliables_median_and_iqm_with_intervals_around_them():
-    a = aggregate([1, 2, 3, 4, 100], reps=2000)
+    a = aggregate([1, 2, 3, 4, 100], reps=500)
     assert a.n == 5 and a.median == 3 and a.iqm == pytest.approx(3.0)  # IQM: the middle three of five
     for point, (lo, hi) in ((a.median, a.median_ci), (a.iqm, a.iqm_ci)):
         assert 1 <= lo <= point <= hi <= 100
-    assert aggregate([1, 2, 3, 4, 100], reps=2000) == a  # seeded: the same interval twice
+    assert aggregate([1, 2, 3, 4, 100], reps=500) == a  # seeded: the same interval twice
     flat = aggregate([7, 7, 7], reps=500)
     assert flat.median_ci == (7.0, 7.0) and flat.iqm == 7.0
 
@@ -209,3 +209,52 @@ def test_a_training_seeds_agents_are_named_family_at_k_and_seed_0_is_the_shipped
             agent_path(bad)
     with pytest.raises(CheckpointError, match="no shipped 'hybrid@999.pi0'"):
         make_controller("hybrid@999")
+
+
+def test_a_run_folders_stage_files_give_each_agents_headline_numbers(tmp_path):
+    """`read_headline` on the files the experiment stages write (their formats, written here by hand)."""
+    from multihyrl.reproduce import _safe_name
+    from multihyrl.study_report import read_headline
+
+    own, ref = "hybrid:pi0=a/agent.npz,pi1=b/agent.npz,sets=c/sets.npz", "authors-hybrid:e_p_cap=6"
+
+    def write(rel, doc):
+        path = tmp_path / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc))
+
+    def row(agent, eps_p, reached, stuck, collision=0):
+        return {"agent": agent, "eps_p": eps_p, "eps_xi": 0.0, "reached": reached, "settled": 0, "stuck": stuck,
+                "collision": collision, "out_of_bounds": 0}
+
+    for s, stuck in ((0, 0), (1, 2)):
+        write(f"fig6/fig6-seed{s}.json", {"agents": ["normal", own, ref], "summary": [
+            row("normal", 0.2, 50, 50), row(own, 0.0, 100, 0), row(own, 0.2, 100 - stuck, stuck),
+            row(ref, 0.2, 99, 1)]})
+    totals = {own: {"episodes": 160, "failures": 3, "collision": 1, "failures_without_noise": 0},
+              ref: {"episodes": 160, "failures": 5, "collision": 0, "failures_without_noise": 1}}
+    write("random_layouts/random_layouts_totals.json", totals)
+    write("random_layouts_away/random_layouts_totals.json", {own: {**totals[own], "failures": 9}})
+    write("fig8/fig8.json", {"agents": ["normal", own], "summary": [
+        {"agent": own, "eps_p": 0.0, "eps_xi": 0.0, "runs": 200, "collision_runs": 1},
+        {"agent": own, "eps_p": 0.2, "eps_xi": 0.0, "runs": 200, "collision_runs": 0}]})
+    write("ctf/ctf.json", {"summary": [{"eps_p": 0.2, "eps_xi": 0.0, "diff": 5.5},
+                                       {"eps_p": 0.0, "eps_xi": 0.0, "diff": -0.1}]})
+    write(f"ctf/{_safe_name(ref)}/ctf.json", {"summary": [{"eps_p": 0.2, "eps_xi": 0.0, "diff": 4.0}]})
+    write("robustness/robustness.json", {"summary": [
+        {"agent": own, "attack": "square", "eps_p": 0.2, "eps_xi": 0.0, "success_rate": 0.95},
+        {"agent": own, "attack": "action", "eps_p": 0.2, "eps_xi": 0.0, "success_rate": 0.9},
+        {"agent": own, "attack": "action", "eps_p": 0.1, "eps_xi": 0.0, "success_rate": 0.5},
+        {"agent": own + ",hysteresis=off", "attack": "square", "eps_p": 0.2, "eps_xi": 0.0, "success_rate": 0.1}]})
+    cfg = dataclasses.replace(R.ReproduceConfig(), experiments=dataclasses.replace(
+        R.ReproduceConfig().experiments, fig6_seeds=(0, 1)))
+    h = read_headline(tmp_path, None, cfg)
+    assert h == Headline(fig6_failures=(0, 2), fig6_episodes=200, random_failures=3, random_failures_without_noise=0,
+                         random_collisions=1, random_episodes=160, away_failures=9, away_collisions=1,
+                         away_episodes=160, c1_collision_runs_without_noise=1, c1_collision_runs_noise=0, c1_runs=200,
+                         ctf_lead_noise=5.5, ctf_lead_without_noise=-0.1, strongest_attack_success=0.9,
+                         strongest_attack="action")
+    r = read_headline(tmp_path, ref, cfg)
+    assert r.fig6_failures == (1, 1) and r.random_failures == 5 and r.ctf_lead_noise == 4.0
+    assert r.away_failures is None and r.c1_runs is None and r.strongest_attack_success is None
+

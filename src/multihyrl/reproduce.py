@@ -189,6 +189,7 @@ class ReproduceConfig:
     # chain and "shipped" for a seed study
     upstream: str = ""
     seeds: tuple[int, ...] = ()  # training seeds of a seed study (`multihyrl.study`); () for one chain
+    bootstrap_reps: int = ranged(20_000, 100)  # resamples behind each 95% interval of the seed study's report
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     experiments: ExperimentsConfig = field(default_factory=ExperimentsConfig)
 

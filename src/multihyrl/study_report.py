@@ -183,6 +183,9 @@ def aggregate(values: list[float], reps: int = 20_000, seed: int = 0) -> Aggrega
     from rliable import metrics
 
     scores = np.asarray(values, float).reshape(-1, 1)
+    if np.all(scores == scores[0]):  # every resample is the same values: the intervals are the point
+        v = float(scores[0, 0])
+        return Aggregate(len(values), v, (v, v), v, (v, v))
     func = lambda x: np.array([np.median(x[:, 0]), metrics.aggregate_iqm(x)])  # noqa: E731
     with seeded_numpy(seed):
         point, ci = rly.get_interval_estimates({"m": scores}, func, reps=reps)
@@ -221,7 +224,7 @@ def write_study_report(out: str | Path, cfg: ReproduceConfig) -> Path:
     aggregates = {}
     for m in METRICS:
         values = [v for h in seeds.values() if (v := metric_value(h, m.field)) is not None]
-        aggregates[m.field] = aggregate(values) if len(values) >= 2 else None
+        aggregates[m.field] = aggregate(values, reps=cfg.bootstrap_reps) if len(values) >= 2 else None
     doc = {"format": "multihyrl-study-report/1", "seeds": {str(s): dataclasses.asdict(h) for s, h in seeds.items()},
            "references": {n: dataclasses.asdict(h) for n, h in references.items()},
            "aggregates": {k: None if a is None else dataclasses.asdict(a) for k, a in aggregates.items()},
@@ -353,7 +356,7 @@ def plot_profile(out: Path, cfg: ReproduceConfig, references: dict[str, Headline
             scores[f"{name} (one run)"] = r[None]
     taus = np.linspace(0.8, 1.0, 41)
     with seeded_numpy(0):
-        profiles, cis = rly.create_performance_profile(scores, taus, reps=2000)
+        profiles, cis = rly.create_performance_profile(scores, taus, reps=max(100, cfg.bootstrap_reps // 10))
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax,
