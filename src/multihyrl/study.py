@@ -54,7 +54,6 @@ def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, l
     side by side, then the experiments), then the study's report (`study_report.write_study_report`,
     rewritten after each seed). Returns {"report": path, "seeds": {seed: its `reproduce` result}}. Locked
     (`folder_lock`) while it runs."""
-    from .study_report import write_study_report
 
     _check(cfg)
     out = Path(out)
@@ -74,9 +73,19 @@ def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, l
                 f"{seed_dir(out, seed)}")
             results[seed] = reproduce(seed_dir(out, seed), seed_config(cfg, seed, upstream), progress=progress,
                                       log=log)
-            path = write_study_report(out, cfg)
+            path = write_report(out, cfg)
             log(f"[study] seed {seed} done; wrote {path}")
     return {"report": str(path), "seeds": results}
+
+
+def write_report(out: str | Path, cfg: ReproduceConfig) -> Path:
+    """The study's report from its seeds' run folders (`study_report.write_study_report`), the references
+    being the `compare` agents its first seed evaluated."""
+    from .reproduce import _compare_of
+    from .study_report import write_study_report
+
+    runs = {s: seed_dir(out, s) for s in cfg.seeds}
+    return write_study_report(out, cfg, runs, _compare_of(seed_config(cfg, cfg.seeds[0])))
 
 
 # ----------------------------------------------------------------------------- status

@@ -212,15 +212,14 @@ def per_layout_success(run: Path, agent: str | None) -> np.ndarray | None:
     return np.array([r["success_rate"] for r in rows]) if rows else None
 
 
-def write_study_report(out: str | Path, cfg: ReproduceConfig) -> Path:
-    """Write `out/study.md`, `study.json`, `seeds.png` and `profile.png` from the seeds' run folders."""
-    from .reproduce import _compare_of
-    from .study import seed_config, seed_dir
-
+def write_study_report(out: str | Path, cfg: ReproduceConfig, runs: dict[int, Path],
+                       reference_agents: tuple[str, ...] = ()) -> Path:
+    """Write `out/study.md`, `study.json`, `seeds.png` and `profile.png` from the seeds' run folders (`runs`:
+    training seed -> its run folder, in the study's order); `reference_agents` were evaluated in the first."""
     out = Path(out)
-    seeds = {s: read_headline(seed_dir(out, s), None, cfg) for s in cfg.seeds}
-    first = seed_dir(out, cfg.seeds[0])
-    references = {name: read_headline(first, name, cfg) for name in _compare_of(seed_config(cfg, cfg.seeds[0]))}
+    seeds = {s: read_headline(here, None, cfg) for s, here in runs.items()}
+    first = next(iter(runs.values()))
+    references = {name: read_headline(first, name, cfg) for name in reference_agents}
     aggregates = {}
     for m in METRICS:
         values = [v for h in seeds.values() if (v := metric_value(h, m.field)) is not None]
@@ -231,7 +230,7 @@ def write_study_report(out: str | Path, cfg: ReproduceConfig) -> Path:
            "config": cfg.to_json()}
     report.write_json(doc, out / "study.json")
     plot_seeds(seeds, references, aggregates, out / "seeds.png")
-    profiles = plot_profile(out, cfg, references, out / "profile.png")
+    profiles = plot_profile(runs, references, cfg.bootstrap_reps, out / "profile.png")
     lines = ["# Seed study", "",
              f"Training seeds {', '.join(map(str, cfg.seeds))} (pi_0's PPO seed 2K, pi_1's 2K + 1, then the "
              f"fine-tunes); the normal agent, critical points and sets: {cfg.upstream or 'shipped'}, the same at every "
@@ -336,27 +335,27 @@ def plot_seeds(seeds: dict[int, Headline], references: dict[str, Headline], aggr
     return path
 
 
-def plot_profile(out: Path, cfg: ReproduceConfig, references: dict[str, Headline], path: Path) -> Path | None:
+def plot_profile(runs: dict[int, Path], references: dict[str, Headline], reps: int, path: Path) -> Path | None:
     """rliable's performance profile of the per-(layout, setting) success rates on the random layouts
-    facing p*: the study's seeds as runs, each reference agent as one run."""
+    facing p*: the study's seeds as runs (`runs`: seed -> run folder), each reference agent (evaluated in the
+    first seed's folder) as one run; `reps` / 10 bootstrap resamples for its band."""
     from rliable import library as rly
     from rliable import plot_utils
 
     from .plots import _pyplot, save_figure
-    from .study import seed_dir
 
-    runs = [r for s in cfg.seeds if (r := per_layout_success(seed_dir(out, s), None)) is not None]
+    first = next(iter(runs.values()))
+    runs = [r for here in runs.values() if (r := per_layout_success(here, None)) is not None]
     if not runs or len({len(r) for r in runs}) != 1:
         return None
     scores = {f"MultiHyRL ({len(runs)} seeds)": np.stack(runs)}
-    first = seed_dir(out, cfg.seeds[0])
     for name in references:
         r = per_layout_success(first, name)
         if r is not None and len(r) == len(runs[0]):
             scores[f"{name} (one run)"] = r[None]
     taus = np.linspace(0.8, 1.0, 41)
     with seeded_numpy(0):
-        profiles, cis = rly.create_performance_profile(scores, taus, reps=max(100, cfg.bootstrap_reps // 10))
+        profiles, cis = rly.create_performance_profile(scores, taus, reps=max(100, reps // 10))
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax,
