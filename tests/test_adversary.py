@@ -7,8 +7,8 @@ import pytest
 
 from multihyrl import adversary, layouts
 from multihyrl.adversary import AdversaryConfig, LearnedAttack, perturbation_of, sample_reward
+from multihyrl.agents import make_controller
 from multihyrl.errors import MultiHyRLError
-from multihyrl.experiments import make_controller
 from multihyrl.sim import SimConfig, evaluate
 from multihyrl.sim.simulate import Motion
 from multihyrl.types import EpisodeOutcome
@@ -80,12 +80,13 @@ def test_bad_configs_are_refused():
 
 
 def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
+    from multihyrl.agents import parse_attack
     from multihyrl.learning.train import drive
-    from multihyrl.sim.attacks import parse_attack
 
     cfg = AdversaryConfig(victim="normal", total_steps=2 * 800, n_layouts=2, episodes_per_layout=2, pool_size=2,
                           min_obstacles=6, max_obstacles=7, n_minibatches=4)
-    path = drive(adversary.trainer(cfg), 0, tmp_path / "adv", progress=False, name="adversary-normal")
+    path = drive(adversary.trainer(cfg, make_controller(cfg.victim)), 0, tmp_path / "adv", progress=False,
+                 name="adversary-normal")
     params, loaded, info = adversary.load_adversary(tmp_path / "adv")
     assert loaded == cfg and info["updates"] == 2 and info["training_layouts"] == ["random-6-seed1001",
                                                                                   "random-7-seed1002"]

@@ -83,7 +83,7 @@ def test_arrivals_are_counted_per_window_and_do_not_end_the_run():
 def test_the_supervisor_sees_the_current_setpoint():
     """MultiHyRL's sets move with p*: under the shipped sets, the focus and q after the switch
     are the ones of the new p* (compared with a run that has the new p* from the start)."""
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
 
     hybrid = make_controller("hybrid")
     layout = layouts.load("paper-4")
@@ -115,8 +115,8 @@ def test_collision_with_a_moving_obstacle_inside_a_hold():
 def test_animation_writer_on_a_five_sample_run(tmp_path):
     from PIL import Image
 
+    from multihyrl.agents import make_controller
     from multihyrl.animate import FrameDrawer, frame_samples, tracks_from, write_animation
-    from multihyrl.experiments import make_controller
 
     layout = layouts.load("moving")
     cfg = SimConfig(horizon=5, record_trajectory=True, stop_at_setpoint=False)

@@ -6,11 +6,18 @@ import numpy as np
 import pytest
 
 from multihyrl import layouts
-from multihyrl.experiments import make_controller
+from multihyrl.agents import make_controller, parse_attack
 from multihyrl.hybrid.supervisor import HybridLogic, memoryless_mode
 from multihyrl.sim import SimConfig, evaluate
-from multihyrl.sim.attacks import ActionAttack, LookaheadAttack, SwitchAttack, box_offsets, parse_attack
-from multihyrl.types import Attack
+from multihyrl.sim.attacks import (
+    ActionAttack,
+    LookaheadAttack,
+    RecedingHorizonAttack,
+    SwitchAttack,
+    box_offsets,
+)
+from multihyrl.sim.noise import ConstantBias, SquareWave
+from multihyrl.types import Attack, EpisodeOutcome
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +124,49 @@ def test_lookahead_attack_is_a_search_attack():
     layout = layouts.load("paper-4")
     attack = parse_attack("lookahead:0.1,0", layout)[0]
     assert isinstance(attack, LookaheadAttack) and attack.label == "lookahead(0.1,0)"
+
+
+def _start_state(controller, layout, start):
+    position, heading = jnp.asarray(start[:2], jnp.float32), jnp.float32(start[2])
+    logic = controller.init(jnp.zeros((1, 2), jnp.uint32), position[None], heading[None], layout, layout.setpoint)
+    return position, heading, jax.tree_util.tree_map(lambda x: x[0], logic)
+
+
+@pytest.mark.parametrize("alternate, harness", [(False, ConstantBias(0.2, -0.2, 0.0)), (True, SquareWave(0.2, 0.0))])
+def test_the_mpc_rollout_is_the_harness_closed_loop(alternate, harness):
+    """A candidate's rollout from the start scores exactly what `evaluate` gives for the same
+    perturbations over the same number of samples (policy, hold, dynamics and events as the harness)."""
+    controller, layout = make_controller("normal"), layouts.load("paper-4")
+    start = np.array([-6.0, 1.0, -0.15], np.float32)
+    attack = RecedingHorizonAttack(eps_p=0.2, eps_xi=0.0, layout=layout, setpoint=layout.schedule(), horizon=12)
+    position, heading, logic = _start_state(controller, layout, start)
+    score = attack.rollout_scores(0, jnp.array([[1.0, -1.0, 1.0]]), jnp.array([alternate]), position, heading,
+                                  controller, logic)
+    ep = evaluate(controller, layout, [harness], start[None], cfg=SimConfig(horizon=12)).raw
+    failed = ep.outcome[0] in (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS)
+    expected = (10.0 * failed - 10.0 * (ep.outcome[0] == EpisodeOutcome.REACHED) + ep.final_distance[0]
+                - 2.0 * min(ep.min_clearance[0], 1.0))
+    assert float(score[0]) == pytest.approx(float(expected), abs=1e-5)
+
+
+def test_mpc_applies_the_first_element_of_its_best_rollout():
+    controller, layout = make_controller("normal"), layouts.load("paper-4")
+    attack = RecedingHorizonAttack(eps_p=0.2, eps_xi=0.1, layout=layout, setpoint=layout.schedule(), horizon=6,
+                                   refine=0)
+    assert parse_attack("mpc:0.2,0.1", layout)[0].label == "mpc(0.2,0.1)"
+    p, th = layouts.pose_facing_obstacle(layout, (0.0, 0.0), gap=1.2, turn=0.0)
+    position, heading, logic = _start_state(controller, layout, np.array([*p, th], np.float32))
+    key = jax.random.PRNGKey(3)
+    dp, dth = attack.perturbation(5, key, position, heading, controller, logic)
+    u, alternate = attack._first_batch(jax.random.split(key)[0])
+    scores = attack.rollout_scores(5, u, alternate, position, heading, controller, logic)
+    first = attack.sequences(5, u, alternate)[:, 0]
+    best = first[int(jnp.argmax(scores))]
+    assert np.allclose(np.asarray(dp), np.asarray(best[:2])) and float(dth) == pytest.approx(float(best[2]))
+    assert np.all(np.abs(np.asarray(first)) <= np.array([0.2, 0.2, 0.1]) + 1e-7)
+    assert float(jnp.max(scores)) > float(jnp.min(scores))  # the candidates' closed loops differ
+    zero_dp, zero_dth = attack.perturbation(0, key, position, heading, controller, logic)
+    assert not np.any(np.asarray(zero_dp)) and float(zero_dth) == 0.0  # sample 0 is noiseless
 
 
 def test_the_band_rule_certifies_lambda(hybrid):

@@ -47,7 +47,7 @@ def test_hybrid_controller_runs(tmp_path):
 
 def test_hybrid_agent_spec(tmp_path):
     """hybrid:pi0=...,pi1=...,sets=... mixes policies and sets; a malformed spec is refused."""
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
 
     spec = f"hybrid:pi0=authors-pi0,pi1=authors-pi1,sets={ROOT / 'authors' / 'sets.npz'}"
     mixed, authors = make_controller(spec), make_controller("authors-hybrid")
@@ -63,8 +63,8 @@ def test_hybrid_is_the_cluttered_pair_with_the_cap_and_its_parts_can_be_replaced
     """`hybrid` (the default) = the shipped cluttered pi_0 / pi_1, the shipped sets and e_p capped at
     the training range of its starts (6 m); `hybrid-one-obstacle` the pair trained on the paper's one
     obstacle; the old name `hybrid-clutter` is refused with the new one."""
+    from multihyrl.agents import make_controller
     from multihyrl.config import PAPER
-    from multihyrl.experiments import make_controller
 
     pi0, pi1 = (ROOT / "clutter" / f"pi{q}" / "agent.npz" for q in (0, 1))
     default, spelled = make_controller("hybrid"), make_controller(f"hybrid-one-obstacle:pi0={pi0},pi1={pi1},e_p_cap=6")
@@ -88,8 +88,9 @@ def test_hybrid_is_the_cluttered_pair_with_the_cap_and_its_parts_can_be_replaced
 def test_select_ranks_pairs_by_their_failures(tmp_path):
     """`multihyrl select`: every (pi_0, pi_1) pair, its failures the same as `evaluate` gives the
     corresponding `hybrid:pi0=...,pi1=...` agent, rows sorted best first."""
+    from multihyrl.agents import make_controller
     from multihyrl.artifacts import agent_path
-    from multihyrl.experiments import make_controller, select_hybrid
+    from multihyrl.experiments import select_hybrid
     from multihyrl.layouts import load
     from multihyrl.learning.checkpoint import read_sidecar
     from multihyrl.sim import SquareWave, evaluate, parse_ics
@@ -113,7 +114,7 @@ def test_select_ranks_pairs_by_their_failures(tmp_path):
                  "circle:7:4", "--json", str(out), "--no-progress"]) == 0
     row = json.loads(out.read_text())["rows"][0]
     assert row["pi0"] == "pi0" and row["pi1_sha256"] == read_sidecar(agent_path("pi1"))["params_sha256"]
-    from multihyrl.experiments import expand_layouts, portable_layout_name
+    from multihyrl.agents import expand_layouts, portable_layout_name
 
     val, hold = expand_layouts(["validation"]), expand_layouts(["holdout"])
     assert len(val) == len(hold) == 6 and not set(val) & set(hold) and expand_layouts(["paper-8"]) == ["paper-8"]
@@ -162,7 +163,7 @@ def test_arc_plot(tmp_path):
 
 def test_trajectory_panels_widen_to_show_a_path_beyond_the_papers_frame(monkeypatch, tmp_path):
     from multihyrl import layouts, plots
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
     from multihyrl.sim import SimConfig, SquareWave, evaluate
 
     assert plots.view_extent(np.array([[1.0, -2.0]])) == plots.PANEL_EXTENT  # the paper's frame by default

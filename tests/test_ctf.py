@@ -171,7 +171,7 @@ def test_noise_is_one_square_wave_for_both_players_and_noiseless_at_sample_0():
 
 @pytest.fixture(scope="module")
 def hybrid():
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
 
     return make_controller("hybrid")
 
@@ -211,7 +211,7 @@ def test_a_controller_that_reads_world_coordinates_is_caught():
 
 
 def test_a_short_game_runs_and_counts_consistently():
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
 
     normal = make_controller("normal")
     cfg = ctf.CTFConfig(seconds=3.0)

@@ -303,6 +303,13 @@ def test_a_swaying_obstacle_with_the_authors_set_barrier_is_refused(tmp_path, ca
     ("[env]\nterminate_on_collision = 1\n", "env.terminate_on_collision must be true or false, got 1"),
     ("[experiments.random_layouts]\nwithin = \"far\"\n", "experiments.random_layouts.within must be a finite number"),
     ("seeds = [1, 1]\n", "seeds must be distinct integers >= 0, got [1, 1]"),
+    ("[experiments]\ncompare = [\"nope\"]\n", "experiments.compare: no agent 'nope'"),
+    ("[experiments]\nrobustness_ics = \"circle:x\"\n", "experiments.robustness_ics:"),
+    ("[experiments]\nrobustness_budgets = [[0.1, 9.0]]\n", "experiments.robustness_budgets:"),
+    ("[experiments]\nrobustness_attacks = [\"sq\"]\n", "experiments.robustness_attacks:"),
+    ("upstream = \"/no/such/run\"\n", "upstream must be"),
+    ("[critical]\nbeta = 2.0\n", "critical.beta must be <= 1"),
+    ("[partition]\nrho = -1\n", "partition.rho must be > 0"),
 ])
 def test_a_reproduce_config_of_the_wrong_type_or_range_is_refused_before_any_work(capsys, tmp_path, toml, expected):
     path = tmp_path / "bad.toml"
@@ -322,14 +329,16 @@ def test_a_training_hyper_parameter_out_of_range_is_refused(capsys, tmp_path, as
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("text, line", [("1,2\nnan\n", 2), ("1,2\n3,4x\n", 2), ("x,y\n1,2\nabc,3\n", 3),
-                                        ("1,2\n\n# note\ninf,1\n", None), ("1,2\nnan,0\n", None)])
-def test_a_start_file_is_read_whole_or_refused_naming_the_line(tmp_path, text, line):
+@pytest.mark.parametrize("text, where", [("1,2\nnan\n", "line 2:"), ("1,2\n3,4x\n", "line 2:"),
+                                         ("x,y\n1,2\nabc,3\n", "line 3:"),
+                                         ("1,2\n\n# note\ninf,1\n", r"start 2 of 2 \(inf, 1\) is not finite"),
+                                         ("1,2\nnan,0\n", r"start 2 of 2 \(nan, 0\) is not finite")])
+def test_a_start_file_is_read_whole_or_refused_naming_the_line(tmp_path, text, where):
     from multihyrl.sim.ics import from_file
 
     path = tmp_path / "starts.csv"
     path.write_text(text)
-    with pytest.raises(MultiHyRLError, match=f"line {line}:" if line else "finite"):
+    with pytest.raises(MultiHyRLError, match=where):
         from_file((0.0, 0.0), path)
 
 
@@ -357,3 +366,114 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_work_and_a_late_
         write_json({"a": 1}, tmp_path / "dir.json")
     kept = str(exc.value).rpartition("the result is in '")[2].rstrip("'")
     assert json.loads(open(kept).read()) == {"a": 1}
+
+
+# ----------------------------------------------------------------------------- layout files, field by field
+@pytest.mark.parametrize("fields, expected", [
+    ({"radii": "big"}, "'radii' must be a number or a list of numbers"),
+    ({"radii": True}, "'radii' must be a number or a list of numbers"),
+    ({"radii": [[0.5], [0.5]]}, "'radii' must be a number or a list of numbers"),
+    ({"setpoint": "origin"}, "'setpoint' must be an [x, y] pair of numbers"),
+    ({"centres": [["a", 0], [-3, 3]]}, "'centres' must be a non-empty list of [x, y] number pairs"),
+    ({"centres": []}, "'centres' must be a non-empty list"),
+    ({"relaxes": "O2"}, "'relaxes' must be a list of property names"),
+    ({"name": 5}, "'name' must be a non-empty string"),
+    ({"setpoint_cycle": [[0, 0], [1, 1]], "setpoint_period": "x"}, "'setpoint_period' must be a number > 0"),
+    ({"motion": {"type": "oscillation", "amplitude": "x", "period": 4}}, "motion 'amplitude' must be"),
+    ({"motion": {"type": "oscillation", "amplitude": [[0, 1], [0, 1]], "period": -4}}, "motion 'period' must be"),
+    ({"centres": [[30, 0], [-3, 3]]}, "obstacle 1 (centre (30, 0), radius 0.5) is not inside the world"),
+    ({"centres": [[3, 0], [-3, 9.8]]}, "obstacle 2 (centre (-3, 9.8), radius 0.5) is not inside the world"),
+])
+def test_a_layout_field_of_the_wrong_kind_or_out_of_the_world_is_one_line(capsys, tmp_path, fields, expected):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"centres": [[3, 0], [-3, 3]], **fields}))
+    assert expected in one_error(capsys, "layout", "validate", str(path))
+
+
+@pytest.mark.parametrize("kwargs", [{"centres": "abc"}, {"centres": [[3, 0]], "radii": "x"},
+                                    {"centres": [[3, 0]], "setpoint": "o"}, {"centres": [[3, 0]], "radii": True},
+                                    {"centres": [[3, 0]], "setpoint_cycle": ((0, 0), (1, "a")), "setpoint_period": 3}])
+def test_the_layout_api_refuses_what_is_not_numbers(kwargs):
+    with pytest.raises(LayoutError, match="must be numbers"):
+        layouts.Layout(**kwargs)
+
+
+JSON_VALUES = st.recursive(st.none() | st.booleans() | st.floats() | st.integers(-20, 20) | st.text(max_size=4),
+                           lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner,
+                                                                                       max_size=3), max_leaves=8)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.dictionaries(st.sampled_from(["name", "centres", "radii", "setpoint", "relaxes", "motion",
+                                        "setpoint_cycle", "setpoint_period", "other"]), JSON_VALUES, max_size=5))
+def test_any_layout_table_gives_a_layout_or_a_layout_error(data):
+    try:
+        layout = layouts.from_dict(data)
+    except LayoutError:
+        return
+    assert np.all(np.isfinite(layout.centres)) and np.all(layout.radii > 0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(alphabet="0123456789.,-einfa ", max_size=12))
+def test_a_noise_budget_is_two_numbers_in_range_or_one_error(text):
+    from multihyrl.parsing import noise_budget
+
+    try:
+        eps_p, eps_xi = noise_budget(text, "--noise")
+    except MultiHyRLError:
+        return
+    assert 0 <= eps_p < math.inf and 0 <= eps_xi <= math.pi
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.text(alphabet="circlegridpaper:0123456789.-,x", max_size=20))
+def test_a_start_spec_gives_starts_or_one_error(text):
+    from multihyrl.sim.ics import parse
+
+    try:
+        starts = parse(text, (0.0, 0.0))
+    except MultiHyRLError:
+        return
+    assert starts.ndim == 2 and starts.shape[1] == 3 and np.all(np.isfinite(starts))
+
+
+# ----------------------------------------------------------------------------- agent and attack specs
+@pytest.mark.parametrize("spec, expected", [("hybrid:,,", "got ''"), ("hybrid:band=1,band=2", "'band' is given twice"),
+                                            ("hybrid:jump=eq99", "got 'jump=eq99'"), ("hybrid:band=-1", ">= 0")])
+def test_a_malformed_hybrid_spec_is_one_line(capsys, spec, expected):
+    assert expected in one_error(capsys, "evaluate", "--layout", "paper-8", "--agent", spec, "--noise", "0,0")
+
+
+def test_every_agent_is_checked_before_the_first_runs(capsys, tmp_path):
+    """The second of two agents is bad: nothing is simulated or written (the first would take seconds)."""
+    out = tmp_path / "fig6"
+    assert "no agent 'nope'" in one_error(capsys, "experiment", "fig6", "--agent", "normal", "--agent", "nope",
+                                          "--out", str(out))
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [["evaluate", "--layout", "paper-8", "--noise", "0.1,4"],
+                                  ["evaluate", "--layout", "paper-8", "--attack", "square:0.1,3.2"]])
+def test_a_heading_budget_past_pi_is_refused(capsys, argv):
+    assert "must be <= pi" in one_error(capsys, *argv)
+
+
+def test_the_sb3_commands_without_the_extra_say_how_to_install_it(capsys, monkeypatch, tmp_path):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a))
+    assert "pip install -e \".[sb3]\"" in one_error(capsys, "import", "sb3", str(tmp_path / "m.zip"),
+                                                    "--out", str(tmp_path / "agent"))
+
+
+@pytest.mark.parametrize("argv", [["experiment", "fig6", "--out", "{file}/sub"],
+                                  ["train", "normal", "--out", "{file}/run"],
+                                  ["layout", "show", "paper-8", "--out", "{file}/x.png"],
+                                  ["evaluate", "--layout", "paper-8", "--plot", "{file}/p.png"]])
+def test_an_out_folder_or_file_that_cannot_be_made_is_refused_first(capsys, tmp_path, argv):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    line = one_error(capsys, *[a.format(file=blocker) for a in argv])
+    assert "--out" in line or "--plot" in line

@@ -22,7 +22,7 @@ def _quiet(_msg):
 
 
 CURVE_PLOTS = {"calls": 0, "inside": 0, "most": 0}
-"""The fixture's curve plots: how many, and the most drawn at once (`plots.FIGURE_LOCK`)."""
+"""The fixture's curve plots: how many, and the most drawn at once (`figures.FIGURE_LOCK`)."""
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +76,8 @@ def test_quick_run_writes_every_stage_with_its_key_and_hashes(quick):
 
 
 def test_quick_run_artefacts_load_and_record_what_made_them(quick):
+    from multihyrl.agents import make_controller
     from multihyrl.artifacts import load_policy
-    from multihyrl.experiments import make_controller
     from multihyrl.hybrid.critical import load_critical_points
     from multihyrl.hybrid.sets import load, read_sets_sidecar
     from multihyrl.learning.checkpoint import read_sidecar
@@ -234,7 +234,7 @@ def test_stage_keys_follow_settings_and_inputs():
 def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_only():
     """`experiments.turn_band` (docs/METHOD.md §10.1) is in the specs of the pipeline's MultiHyRL and
     of the compare agents, and in the keys of the stages that evaluate them, not of the trainings."""
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
 
     assert R.QUICK.experiments.e_p_cap == R.ReproduceConfig().experiments.e_p_cap == 6.0  # the default `hybrid`'s
     banded = dataclasses.replace(R.QUICK, experiments=dataclasses.replace(R.QUICK.experiments, turn_band=0.25,
@@ -491,7 +491,7 @@ def test_a_raised_budget_continues_the_training_and_a_lowered_one_starts_over(qu
 
 def test_trainings_side_by_side_never_draw_their_curves_at_once(quick):
     """matplotlib is not thread-safe: the fixture's two trainings, run side by side, drew their curves
-    in turn (plots.FIGURE_LOCK)."""
+    in turn (figures.FIGURE_LOCK)."""
     assert json.loads((quick / "pi0" / "stage.json").read_text())["side_by_side"] == ["pi1"]
     assert CURVE_PLOTS["calls"] >= 3 and CURVE_PLOTS["inside"] == 0  # normal's, then pi0's and pi1's
     assert CURVE_PLOTS["most"] == 1

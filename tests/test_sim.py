@@ -12,7 +12,7 @@ from multihyrl import layouts
 from multihyrl.env import integrate
 from multihyrl.errors import MultiHyRLError
 from multihyrl.sim import ConstantBias, SimConfig, SquareWave, UniformNoise, evaluate, parse_ics, square_wave_sign
-from multihyrl.sim.evaluate import _simulate_jit
+from multihyrl.sim.evaluate import simulate_batch
 from multihyrl.types import EpisodeOutcome as O
 
 
@@ -51,7 +51,7 @@ def run(controller, layout, starts, attack=SquareWave(0.0, 0.0), cfg=SimConfig(r
     n = starts.shape[0]
     batched = jax.tree_util.tree_map(lambda x: jnp.full((n,), x, jnp.float32), attack)
     keys = jax.random.split(jax.random.PRNGKey(0), n)
-    return jax.tree_util.tree_map(np.asarray, _simulate_jit(controller, layout, jnp.asarray(layout.setpoint),
+    return jax.tree_util.tree_map(np.asarray, simulate_batch(controller, layout, jnp.asarray(layout.setpoint),
                                                             starts, batched, keys, cfg))
 
 
@@ -213,9 +213,9 @@ def test_agent_and_layout_names_do_not_cost_a_compile():
     cfg = SimConfig(horizon=3)
     starts = np.array([[-6.0, 0.5, 0.0]], np.float32)
     ev_a = evaluate(a, layout, [SquareWave(0.1, 0.0)], starts, agent="first", cfg=cfg)
-    size = _simulate_jit._cache_size()
+    size = simulate_batch._cache_size()
     ev_b = evaluate(b, layout.replace(name="renamed"), [SquareWave(0.1, 0.0)], starts, agent="second", cfg=cfg)
-    assert _simulate_jit._cache_size() == size
+    assert simulate_batch._cache_size() == size
     assert ev_b.layout.name == "renamed" and ev_a.agent == "first"
     np.testing.assert_array_equal(ev_a.raw.outcome, ev_b.raw.outcome)
 
@@ -225,7 +225,7 @@ def test_hybrid_variants_share_one_compile():
     what a simulation reads: MultiHyRL, its band rule, its ablation and the authors' agent (whose
     sets' partition differs only in build-only constants; with the default's e_p cap, a compile-time
     constant) run one compiled simulation, and still differ."""
-    from multihyrl.experiments import make_controller
+    from multihyrl.agents import make_controller
     from multihyrl.hybrid.supervisor import HybridController
 
     layout = layouts.load("paper-4")
@@ -235,8 +235,8 @@ def test_hybrid_variants_share_one_compile():
     for spec in ("hybrid", "hybrid:band=0.85", "hybrid:hysteresis=off", "authors-hybrid:e_p_cap=6"):
         runs[spec] = evaluate(make_controller(spec), layout, [SquareWave(0.2, 0.0)], starts, cfg=cfg)
         if spec == "hybrid":
-            size = _simulate_jit._cache_size()
-    assert _simulate_jit._cache_size() == size
+            size = simulate_batch._cache_size()
+    assert simulate_batch._cache_size() == size
     final = {spec: np.asarray(ev.raw.final_position) for spec, ev in runs.items()}
     assert not np.array_equal(final["hybrid"], final["authors-hybrid:e_p_cap=6"])
     assert not np.array_equal(final["hybrid"], final["hybrid:hysteresis=off"])

@@ -195,9 +195,9 @@ def test_headline_metrics_and_the_targets_read_what_was_measured():
 
 
 def test_a_training_seeds_agents_are_named_family_at_k_and_seed_0_is_the_shipped_default():
+    from multihyrl.agents import make_controller
     from multihyrl.artifacts import AGENTS, agent_path, split_seed
     from multihyrl.errors import CheckpointError
-    from multihyrl.experiments import make_controller
 
     assert split_seed("hybrid@3") == ("hybrid", 3) and split_seed("hybrid@3.pi1") == ("hybrid.pi1", 3)
     assert split_seed("hybrid") is None

@@ -160,8 +160,8 @@ def test_a_new_set_point_forgets_the_held_side():
     side: without the reset the band would hand pi_q s pi (the old side); with it the measured sign
     is used. Motion and noise (a change of p - p* within SETPOINT_JUMP) keep the side. The band is
     the package default (Rule 11)."""
+    from multihyrl.agents import make_controller
     from multihyrl.config import EVAL
-    from multihyrl.experiments import make_controller
     from multihyrl.hybrid.supervisor import SETPOINT_JUMP, TURN_BAND, new_setpoint
     from multihyrl.sim.simulate import perceive
 
@@ -208,8 +208,8 @@ def test_capped_distance_saturates_e_p_only_beyond_the_cap():
 def test_the_cap_changes_the_policies_input_and_nothing_within_it():
     """A MultiHyRL agent with `e_p_cap` acts as without it while p* is nearer than the cap, and as
     from the cap's distance (the same direction) when p* is farther."""
+    from multihyrl.agents import make_controller
     from multihyrl.config import EVAL
-    from multihyrl.experiments import make_controller
     from multihyrl.sim.simulate import perceive
 
     layout = layouts.load("paper-4")

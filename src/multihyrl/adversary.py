@@ -45,6 +45,7 @@ import optax
 from .config import EVAL, EnvConfig, config_from_dict
 from .env import reward
 from .errors import MultiHyRLError
+from .figures import pyplot, save_figure
 from .layouts import Layout, SetpointSchedule, random_layout
 from .learning.checkpoint import load_model, save_model
 from .learning.networks import gaussian_entropy, gaussian_log_prob
@@ -395,11 +396,10 @@ METRICS = ("episodes", "mean_return", "mean_length", "victim_success", "victim_c
 
 def plot_curve(rows: list[dict], out: Path, title: str) -> None:
     """Return and the victim's outcome fractions against samples."""
-    from .plots import _pyplot, save_figure
 
     if not rows:
         return
-    plt = _pyplot()
+    plt = pyplot()
     steps = np.array([r["steps"] for r in rows]) / 1e6
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     axes[0].plot(steps, [r["mean_return"] for r in rows])
@@ -414,12 +414,12 @@ def plot_curve(rows: list[dict], out: Path, title: str) -> None:
     save_figure(fig, out, dpi=100)
 
 
-def trainer(cfg: AdversaryConfig, victim=None):
-    """The adversary's PPO as a `learning.train.Trainer`; the saved model is an adversary file."""
-    from .experiments import make_controller
+def trainer(cfg: AdversaryConfig, victim):
+    """The adversary's PPO against the frozen `victim` (a `types.Controller`, the agent that
+    `cfg.victim` names: `agents.make_controller(cfg.victim)`) as a `learning.train.Trainer`; the
+    saved model is an adversary file."""
     from .learning.train import Trainer
 
-    victim = victim if victim is not None else make_controller(cfg.victim)
     pool, names = layout_pool(cfg)
     init, update = make_train(cfg, victim, pool)
     return Trainer(init=init, update=update, rollout_size=cfg.rollout_size, n_updates=cfg.n_updates,

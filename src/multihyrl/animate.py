@@ -17,6 +17,7 @@ import numpy as np
 
 from .config import PAPER, EnvConfig
 from .errors import MultiHyRLError
+from .figures import pyplot
 from .layouts import Layout, SetpointSchedule
 
 COLOURS = ("tab:red", "tab:blue", "tab:purple", "tab:brown")
@@ -78,9 +79,8 @@ class FrameDrawer:
 
     def __init__(self, layout: Layout, schedule: SetpointSchedule, tracks: list[Track], extent: float = 8.0,
                  config: EnvConfig = PAPER, title: str = "", size: float = 5.2, ax=None):
-        from .plots import _pyplot
 
-        plt = _pyplot()
+        plt = pyplot()
         self.layout, self.schedule, self.tracks, self.config = layout, schedule, tracks, config
         if ax is None:
             self.fig, self.ax = plt.subplots(figsize=(size, size))
@@ -179,9 +179,8 @@ def write_animation(drawer: FrameDrawer, frames: np.ndarray, out: str | Path, fp
         pil = [Image.fromarray(p).quantize(colors=64, method=Image.Quantize.MEDIANCUT) for p in images]
         pil[0].save(out, save_all=True, append_images=pil[1:], duration=int(round(1000 / fps)), loop=0,
                     optimize=True)
-    from .plots import _pyplot
 
-    _pyplot().close(drawer.fig)
+    pyplot().close(drawer.fig)
     return out
 
 

@@ -7,8 +7,10 @@ Figures are wall-clock throughputs of the compiled function (compile excluded, b
 from __future__ import annotations
 
 import platform
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -188,6 +190,50 @@ def bench_train(updates: int = 2, seed: int = 0, config: str = "paper", task: st
     }
 
 
+ROUND_TRIP_OBSERVATIONS = 1000
+"""Observations on which `bench sb3` compares SB3's actions with the imported agent's."""
+
+
+def bench_sb3(updates: int = 1, seed: int = 0, overrides: tuple[str, ...] = ()) -> dict:
+    """Stable-Baselines3's PPO on the paper's network and Table 1 (`multihyrl.sb3`) beside the
+    project's trainer, in one run (`multihyrl bench sb3`): SB3 steps `n_envs` Gymnasium envs
+    (`make_vec_env`, one process) and updates with PyTorch; the project's trainer is timed as
+    `bench train` with the same PPO settings. Both time `updates` whole rollouts + epochs after
+    a warm-up (SB3: the envs' jitted reset/step compiled first). The trained model is then imported
+    (`multihyrl.sb3.import_model`) and its actions compared with SB3's on `ROUND_TRIP_OBSERVATIONS`
+    observations. Needs the `sb3` extra."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from .env.gym_adapter import ENV_ID
+    from .learning.ppo import PRESETS
+    from .sb3 import action_difference, import_model, paper_policy_kwargs, paper_ppo_kwargs, random_observations
+
+    cfg = PRESETS["paper"].with_overrides(list(overrides))
+    env = make_vec_env(ENV_ID, n_envs=cfg.n_envs, seed=seed)
+    model = PPO("MultiInputPolicy", env, policy_kwargs=paper_policy_kwargs(cfg.network), seed=seed, device="cpu",
+                **paper_ppo_kwargs(cfg))
+    env.reset()
+    env.step(np.zeros((cfg.n_envs, 2), np.float32))  # compiles the envs' jitted reset / step
+    start = time.perf_counter()
+    model.learn(updates * cfg.rollout_size)
+    sb3_seconds = time.perf_counter() - start
+    with tempfile.TemporaryDirectory() as folder:  # the trained model back as a project agent
+        model.save(Path(folder) / "model.zip")
+        agent = import_model(Path(folder) / "model.zip", Path(folder) / "agent")
+        difference = action_difference(model, agent, random_observations(ROUND_TRIP_OBSERVATIONS, seed=seed))
+    ours = bench_train(updates=updates, seed=seed, overrides=overrides)
+    sb3_rate = model.num_timesteps / sb3_seconds
+    return {"benchmark": "sb3", "overrides": list(overrides), "updates_timed": updates,
+            "steps_per_update": cfg.rollout_size, "gradient_steps_per_update": cfg.n_epochs * cfg.n_minibatches,
+            "sb3_env_steps_per_s": sb3_rate, "sb3_seconds": sb3_seconds, "sb3_env_steps": int(model.num_timesteps),
+            "multihyrl_env_steps_per_s": ours["env_steps_per_s"], "multihyrl_update_seconds": ours["update_seconds"],
+            "speedup": ours["env_steps_per_s"] / sb3_rate, "torch_threads": torch.get_num_threads(),
+            "round_trip_observations": ROUND_TRIP_OBSERVATIONS, "round_trip_max_action_difference": difference,
+            "seed": seed, **machine_info()}
+
+
 def bench_train_seeds(n_seeds: tuple[int, ...] = (1, 2, 4, 8), updates: int = 2, seed: int = 0,
                       config: str = "paper", task: str = "normal", clutter: int = 0,
                       overrides: tuple[str, ...] = ()) -> dict:
@@ -230,9 +276,10 @@ def bench_adversary(victim: str = "normal", updates: int = 3, seed: int = 0) -> 
     samples per second of a whole update (the victim's forward pass and logic, the holds, and the
     adversary's epochs), timed over `updates` updates after a compile-and-warm-up update."""
     from .adversary import AdversaryConfig, trainer
+    from .agents import make_controller
 
     cfg = AdversaryConfig(victim=victim)
-    tr = trainer(cfg)
+    tr = trainer(cfg, make_controller(cfg.victim))
     first, times = _time_updates(tr.init, tr.update, updates, seed)
     seconds = sum(times)
     return {

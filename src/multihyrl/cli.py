@@ -25,6 +25,7 @@ from .parsing import (
     POSITIVE,
     POSITIVE_INT,
     check_config,
+    noise_budget,
     numbers,
     seed_list_arg,
 )
@@ -112,7 +113,7 @@ def _noise(args, default=None) -> list[tuple[float, ...]]:
 
     if not args.noise:
         return list(PAPER_NOISE if default is None else default)
-    return [numbers(n, 2, "--noise", minimum=0.0) for n in args.noise]
+    return [noise_budget(n, "--noise") for n in args.noise]
 
 
 # ---------------------------------------------------------------------------------- layout
@@ -280,6 +281,7 @@ def cmd_train_hybrid(args) -> None:
 
 def cmd_train_adversary(args) -> None:
     from .adversary import AdversaryConfig, trainer
+    from .agents import make_controller
     from .files import refuse_if_locked
     from .learning.train import drive
 
@@ -289,9 +291,9 @@ def cmd_train_adversary(args) -> None:
     print(f"training an adversary against '{cfg.victim}' at (eps_p, eps_xi) = ({cfg.eps_p:g}, {cfg.eps_xi:g}): "
           f"{cfg.n_updates:,} PPO update(s) of {cfg.episodes} episodes x {cfg.horizon} samples = "
           f"{cfg.n_updates * cfg.rollout_size:,} samples", file=sys.stderr)
-    path = drive(trainer(cfg), args.seed, args.out, resume=args.resume, checkpoint_every=args.checkpoint_every,
-                 snapshot_every=args.snapshot_every, name=f"adversary-{cfg.victim}", command=_command_line(),
-                 progress=not args.no_progress)
+    path = drive(trainer(cfg, make_controller(cfg.victim)), args.seed, args.out, resume=args.resume,
+                 checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every,
+                 name=f"adversary-{cfg.victim}", command=_command_line(), progress=not args.no_progress)
     print(f"wrote {path} (curve: {Path(args.out) / 'curve.png'}); use it with --attack learned:{args.out}")
 
 
@@ -308,11 +310,11 @@ def cmd_check_normal(args) -> None:
 def cmd_evaluate(args) -> None:
     import time
 
-    from .experiments import make_controller
+    from .agents import make_controller, parse_attack
     from .layouts import SetpointSchedule
+    from .plots import plot_evaluations
     from .report import write_json
-    from .sim import SimConfig, SquareWave, evaluate, outcome_table, plot_evaluations
-    from .sim.attacks import parse_attack
+    from .sim import SimConfig, SquareWave, evaluate, outcome_table
     from .sim.ics import for_layout
 
     layout = _load_layout(args.layout)
@@ -320,9 +322,13 @@ def cmd_evaluate(args) -> None:
     schedule = layout.schedule() if not args.setpoint else SetpointSchedule.fixed(setpoint)
     if args.attack and args.noise:
         raise MultiHyRLError("give --noise (the square wave) or --attack, not both")
-    groups = [parse_attack(a, layout, schedule) for a in args.attack] if args.attack else [
-        [SquareWave(*n) for n in _noise(args)]]
-    starts = for_layout(args.ics, layout, setpoint)
+    replay = _replay(args, layout)
+    if replay is not None:
+        groups, starts = [[replay.attack]], replay.starts
+    else:
+        groups = [parse_attack(a, layout, schedule) for a in args.attack] if args.attack else [
+            [SquareWave(*n) for n in _noise(args)]]
+        starts = for_layout(args.ics, layout, setpoint)
     controller = make_controller(args.agent)
     cfg = SimConfig(record_trajectory=bool(args.plot), substeps=args.substeps)
     episodes = len(starts) * sum(len(g) for g in groups)
@@ -332,6 +338,8 @@ def cmd_evaluate(args) -> None:
     t0 = time.perf_counter()
     evaluations = [evaluate(controller, layout, g, starts, seed=args.seed, agent=args.agent, setpoint=schedule,
                             cfg=cfg) for g in groups]
+    if replay is not None and replay.index is not None:
+        evaluations = [ev.only_start(replay.index) for ev in evaluations]
     for ev in evaluations:
         print(outcome_table(ev), file=sys.stderr)
     print(f"{episodes} episodes in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -345,8 +353,81 @@ def cmd_evaluate(args) -> None:
         print(json.dumps(doc, indent=1))
 
 
+def _replay(args, layout):
+    """The `falsify.ReplayFile` of `--attack replay:FILE[:INDEX]` (then the only attack, with the file's
+    starts: no --ics or --start), or None."""
+    attacks = args.attack if isinstance(args.attack, list) else [args.attack] if args.attack else []
+    specs = [a for a in attacks if a.partition(":")[0] == "replay"]
+    if not specs:
+        return None
+    if len(attacks) > 1:
+        raise MultiHyRLError("--attack replay:FILE carries its own starts: give it as the only --attack")
+    if getattr(args, "ics", "paper") != "paper" or getattr(args, "start", None):
+        raise MultiHyRLError("--attack replay:FILE carries its own starts: leave out --ics / --start")
+    from .sim.falsify import replay_spec
+
+    return replay_spec(specs[0], layout, args.seed)
+
+
+def cmd_falsify(args) -> None:
+    from tqdm import tqdm
+
+    from .agents import make_controller
+    from .report import write_json
+    from .sim.falsify import FalsifyConfig, falsify, minimal_budget, write_counterexamples
+    from .sim.ics import for_layout
+
+    layout = _load_layout(args.layout)
+    eps_p, eps_xi = noise_budget(f"{args.eps_p},{args.eps_xi}", "--eps-p, --eps-xi")
+    grid = numbers(args.min_budget, len(args.min_budget.split(",")), "--min-budget", minimum=0.0) \
+        if args.min_budget else None
+    if grid is not None and (any(b <= a for a, b in zip(grid, grid[1:])) or grid[0] <= 0):
+        raise MultiHyRLError(f"--min-budget {args.min_budget}: increasing positive budgets, e.g. 0.05,0.1,0.2,0.3")
+    cfg = FalsifyConfig.for_budget(args.budget, args.population, eps_p=eps_p, eps_xi=eps_xi,
+                                   segments=args.segments, restarts=args.restarts, seed=args.seed,
+                                   adaptive=tuple(k.strip() for k in args.adaptive.split(",")))
+    starts = for_layout(args.ics, layout)
+    controller = make_controller(args.agent)
+    steps = (len(cfg.adaptive) + cfg.iterations) * (len(grid) if grid else 1)
+    bar = tqdm(total=steps, desc="falsify", unit="step", disable=args.no_progress)
+
+    def progress(step, falsified):
+        bar.update()
+        bar.set_postfix_str(f"{falsified} falsified")
+
+    if grid:
+        def written(run):  # each budget's files as soon as its search ends
+            if args.out:
+                here = Path(args.out) / f"eps-{run.config.eps_p:g}"
+                write_counterexamples(run, here / "counterexamples.npz")
+                write_json({"command": _command_line(), **run.summary()}, here / "falsify.json")
+
+        found = minimal_budget(controller, layout, starts, grid, cfg, agent=args.agent, progress=progress,
+                               on_run=written)
+        bar.close()
+        summary = {"command": _command_line(), **found.summary()}
+        if args.out:
+            write_json(summary, Path(args.out) / "minimal_budget.json")
+        print(f"broken {summary['broken']} of {summary['starts']} starts within eps_p {grid[-1]:g} "
+              f"(median minimal eps_p {summary['median_minimal_eps_p']:g}) in {summary['seconds']} s", file=sys.stderr)
+        print_json(summary, args.json)
+        return
+    result = falsify(controller, layout, starts, cfg, agent=args.agent, progress=progress)
+    bar.close()
+    summary = {"command": _command_line(), **result.summary()}
+    if args.out:
+        path = write_counterexamples(result, Path(args.out) / "counterexamples.npz")
+        summary["replay"] = f"replay:{path}"
+        write_json(summary, Path(args.out) / "falsify.json")
+        print(f"wrote {path} (evaluate --layout {args.layout} --agent {args.agent} --seed {args.seed} "
+              f"--attack replay:{path})", file=sys.stderr)
+    print(f"falsified {summary['falsified']} of {summary['starts']} starts in {summary['seconds']} s "
+          f"({summary['rollouts_per_start']:.0f} rollouts per start)", file=sys.stderr)
+    print_json(summary, args.json)
+
+
 def cmd_arc(args) -> None:
-    from .experiments import make_controller
+    from .agents import make_controller
     from .hybrid.supervisor import HybridController
     from .plots import plot_hybrid_arc
     from .sim import SimConfig, SquareWave, evaluate
@@ -365,21 +446,30 @@ def cmd_animate(args) -> None:
 
     import numpy as np
 
+    from .agents import make_controller
     from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
-    from .experiments import make_controller
     from .plots import attack_text, view_extent
     from .sim import SimConfig, SquareWave, evaluate
 
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise MultiHyRLError(f"--out {args.out}: an animation is a .gif or an .mp4 file")
     layout = _load_layout(args.layout)
-    start = _start(args, layout)
-    from .sim.attacks import parse_attack
+    from .agents import parse_attack
 
     if args.noise is not None and args.attack:
         raise MultiHyRLError("give --noise (the square wave) or --attack, not both")
-    noise = numbers(args.noise or "0,0", 2, "--noise", minimum=0.0)
-    attacks = parse_attack(args.attack, layout) if args.attack else [SquareWave(*noise)]
+    replay = _replay(args, layout)
+    if replay is not None and replay.index is None:
+        if len(replay.starts) != 1:
+            raise MultiHyRLError(f"--attack {args.attack}: an animation shows one start; pick it with "
+                                 f"replay:FILE:INDEX (0 to {len(replay.starts) - 1})")
+        replay = dataclasses.replace(replay, index=0)
+    if replay is None and not args.start:
+        raise MultiHyRLError("--start X,Y[,THETA] is required (except with --attack replay:FILE:INDEX)")
+    start = replay.starts if replay is not None else _start(args, layout)
+    noise = noise_budget(args.noise or "0,0", "--noise")
+    attacks = [replay.attack] if replay is not None else (
+        parse_attack(args.attack, layout) if args.attack else [SquareWave(*noise)])
     if len(attacks) != 1:
         raise MultiHyRLError(f"--attack {args.attack}: an animation shows one attack setting (bias has several)")
     cfg = SimConfig(horizon=samples_of(args.seconds), record_trajectory=True,
@@ -387,6 +477,8 @@ def cmd_animate(args) -> None:
     t0 = time.perf_counter()
     agents = args.agent or ["normal", "hybrid"]
     runs = [evaluate(make_controller(a), layout, attacks, start, seed=args.seed, agent=a, cfg=cfg) for a in agents]
+    if replay is not None:
+        runs = [ev.only_start(replay.index) for ev in runs]
     tracks = tracks_from(runs)
     frames = frame_samples(max(tr.end_sample for tr in tracks), args.fps)
     hybrid = next((i for i, tr in enumerate(tracks) if tr.q is not None), None)
@@ -449,8 +541,8 @@ def cmd_experiment(args) -> None:
             check_attack(kind)
         extra.update({k: v if k == "ics" else tuple(v) for k, v in robustness_options.items() if v}, quick=args.quick)
     elif args.name in ("fig3", "fig6", "fig9") and args.attack:
+        from .agents import parse_attack
         from .layouts import load as load_layout
-        from .sim.attacks import parse_attack
 
         for spec in args.attack:
             parse_attack(spec, load_layout("paper-4"))  # a bad spec fails here, before any simulation
@@ -513,6 +605,33 @@ def cmd_bench_train(args) -> None:
     except ValueError as exc:
         raise MultiHyRLError(f"bench train: {exc}") from None
     print_json(result, args.json)
+
+
+def cmd_bench_sb3(args) -> None:
+    _need_sb3("bench sb3")
+    from .bench import bench_sb3
+
+    print_json(bench_sb3(updates=args.updates, seed=args.seed, overrides=tuple(args.set or ())), args.json)
+
+
+def _need_sb3(command: str) -> None:
+    """Refuse a command of the optional `sb3` extra, in one line, when SB3 or PyTorch is missing."""
+    import importlib.util
+
+    missing = [name for name in ("stable_baselines3", "torch") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise MultiHyRLError(f"{command} needs the optional 'sb3' extra ({', '.join(missing)} not installed): "
+                             "pip install -e \".[sb3]\"")
+
+
+def cmd_import_sb3(args) -> None:
+    _need_sb3("import sb3")
+    from .files import check_writable
+    from .sb3 import import_model
+
+    check_writable(Path(args.out) / "agent.npz", "--out")
+    path = import_model(args.model, args.out, name=args.name)
+    print(f"wrote {path} (use it as --agent {path}, or as pi0= / pi1= of a hybrid agent)")
 
 
 def cmd_bench_adversary(args) -> None:
@@ -814,10 +933,36 @@ def build_parser() -> argparse.ArgumentParser:
                    help="event-detection chords per 50 ms hold (default 10)")
     p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
                    help="an attack instead of --noise (repeatable): square, uniform, bias, action, lookahead, "
-                        "switch, learned:NAME_OR_DIR (docs/CLI.md); default budget 0.2,0")
+                        "switch, mpc, learned:NAME_OR_DIR, replay:FILE (a falsify counterexample, with its starts; "
+                        "docs/CLI.md); default budget 0.2,0")
     p.add_argument("--json", metavar="PATH", help="full per-episode results (instead of the summary on stdout)")
     p.add_argument("--plot", metavar="PNG", help="trajectory panels, one per noise setting")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("falsify", help="search each start for a perturbation sequence within the budget that makes "
+                       "the agent fail; replayable counterexamples", parents=[o["layout"], o["ics"], o["seed"],
+                                                                            o["json"], o["progress"]])
+    p.add_argument("--agent", default="normal", help="shipped agent name, agent file or hybrid spec (default normal)")
+    p.add_argument("--eps-p", type=NONNEGATIVE, default=0.2, metavar="EPS_P", help="position budget (default 0.2)")
+    p.add_argument("--eps-xi", type=NONNEGATIVE, default=0.0, metavar="EPS_XI", help="heading budget (default 0)")
+    p.add_argument("--budget", type=POSITIVE_INT, default=195, metavar="ROLLOUTS",
+                   help="rollouts per start at most: the 3 adaptive attacks and their restarts, then rounds of "
+                        "--population (default 195)")
+    p.add_argument("--population", type=GRID_SIDE, default=32, help="candidates per start and round (default 32)")
+    p.add_argument("--adaptive", default="action,lookahead,switch", metavar="KIND,...",
+                   help="the shipped closed-loop attacks run first (default action,lookahead,switch; mpc may be added, "
+                        "at about 100 times their cost)")
+    p.add_argument("--restarts", type=NONNEGATIVE_INT, default=2,
+                   help="reruns of each adaptive attack with other random candidates (default 2)")
+    p.add_argument("--segments", type=POSITIVE_INT, default=20,
+                   help="pieces of a candidate sequence (default 20: 0.5 s each over 10 s)")
+    p.add_argument("--min-budget", metavar="EPS,EPS,...",
+                   help="the minimal breaking budget per start instead: falsify at each eps_p of this increasing "
+                        "grid in turn, on the starts no smaller one broke (e.g. 0.05,0.1,0.2,0.3)")
+    p.add_argument("--out", metavar="DIR", help="write DIR/counterexamples.npz (for --attack replay:FILE) and "
+                                                "DIR/falsify.json (with --min-budget: DIR/eps-E/ per budget and "
+                                                "DIR/minimal_budget.json)")
+    p.set_defaults(func=cmd_falsify)
 
     p = sub.add_parser("arc", help="one hybrid episode: trajectory by active policy, q and lambda against time",
                        parents=[o["layout"], o["seed"]])
@@ -830,7 +975,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("animate", help="animate one start of one or several agents under the same noise (GIF/MP4)",
                        parents=[o["layout"], o["seed"], o["progress"]])
     p.add_argument("--agent", action="append", help="agent(s) to draw (repeatable; default: normal and hybrid)")
-    p.add_argument("--start", required=True, metavar="X,Y[,THETA]", help="default heading: towards p*")
+    p.add_argument("--start", metavar="X,Y[,THETA]",
+                   help="default heading: towards p* (required unless --attack replay:FILE:INDEX gives it)")
     p.add_argument("--noise", metavar="EPS_P,EPS_XI", help="square-wave noise (default 0,0)")
     p.add_argument("--attack", metavar="KIND[:EPS_P,EPS_XI]", help="an attack instead of --noise (see evaluate)")
     p.add_argument("--seconds", type=POSITIVE, default=10.0, help="run length (default 10)")
@@ -917,12 +1063,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
     p.add_argument("--out", required=True, metavar="PNG")
     p.set_defaults(func=cmd_sets_show)
-    p = ssub.add_parser("certify", help="noise budgets eps*_q, eps*_lambda below which q / lambda cannot chatter",
+    p = ssub.add_parser("certify", help="set geometry: budgets eps*_q, eps*_lambda below which q / lambda cannot "
+                        "chatter at a fixed true position (not a closed-loop certificate)",
                         parents=[o["layout"], o["setpoint"], o["json"]])
     p.add_argument("--sets", metavar="FILE", help="default: the shipped sets")
     p.add_argument("--band", type=NONNEGATIVE, default=0.0, metavar="METRES",
                    help="focus rule with an overlap band (docs/METHOD.md §8.1; default 0: the paper's rule)")
     p.set_defaults(func=cmd_sets_certify)
+
+    imp = sub.add_parser("import", help="bring an agent trained elsewhere in (Stable-Baselines3)")
+    isub = imp.add_subparsers(dest="import_command", required=True, metavar="FROM")
+    p = isub.add_parser("sb3", help="an SB3 PPO model of the paper's network (multihyrl.sb3) -> DIR/agent.npz; "
+                                    "needs the sb3 extra")
+    p.add_argument("model", metavar="MODEL.zip", help="a model saved by SB3's model.save")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for agent.npz and its sidecar agent.json")
+    p.add_argument("--name", default=None, help="the agent's name in tables (default: the file's stem)")
+    p.set_defaults(func=cmd_import_sb3)
 
     bench = sub.add_parser("bench", help="throughput benchmarks (JSON)")
     bsub = bench.add_subparsers(dest="bench_command", required=True, metavar="WHAT")
@@ -948,6 +1104,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time K seeds vmapped in one update (`train --vmap`) for each K, e.g. 1,2,4,8: a row per K "
                         "with aggregate and per-seed env-steps/s, the best of --updates")
     p.set_defaults(func=cmd_bench_train)
+    p = bsub.add_parser("sb3", help="Stable-Baselines3's PPO on the paper's network beside `bench train` "
+                        "(env-steps/s; needs the sb3 extra)", parents=[o["seed"], o["json"]])
+    p.add_argument("--updates", type=POSITIVE_INT, default=1, help="whole PPO updates timed for each (default 1)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override one PPO field for both (repeatable), e.g. n_steps=256 for a short run")
+    p.set_defaults(func=cmd_bench_sb3)
     p = bsub.add_parser("adversary", help="the learned adversary's PPO against a victim, samples/s",
                         parents=[o["seed"], o["json"]])
     p.add_argument("--victim", default="normal", metavar="AGENT", help="default normal")
@@ -993,16 +1155,42 @@ def join_negative_values(argv: list[str], parser: argparse.ArgumentParser) -> li
     return out
 
 
+def check_outputs(args) -> None:
+    """An output that cannot be written is found before the work: `--json` and `--plot` files, and
+    `--out` (a file where it has a suffix, `x.png`, else a folder, which is not created here)."""
+    from .files import check_folder_writable, check_writable
+
+    for dest in ("json", "plot"):
+        if isinstance(getattr(args, dest, None), str):
+            check_writable(getattr(args, dest), f"--{dest}")
+    out = getattr(args, "out", None)
+    if isinstance(out, str):
+        (check_writable if Path(out).suffix and not Path(out).is_dir() else check_folder_writable)(out, "--out")
+
+
+AGENT_OPTIONS = ("agent", "victim", "red", "blue", "pi0", "pi1")
+"""The options that name agents (a shipped name, a file or a hybrid spec, docs/CLI.md)."""
+
+
+def check_agent_options(args) -> None:
+    """Load every agent the command line names once, before any work: a bad name, file or spec is
+    one line and exit 2 at the start, not after the agents before it have run."""
+    from .agents import make_controller
+
+    for dest in AGENT_OPTIONS:
+        value = getattr(args, dest, None)
+        for spec in [value] if isinstance(value, str) else value or ():
+            make_controller(spec)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv), parser))
     _enable_compilation_cache()
     warnings.showwarning = _show_warning
     try:
-        if getattr(args, "json", None):  # an output that cannot be written is found before the work
-            from .files import check_writable
-
-            check_writable(args.json, "--json")
+        check_outputs(args)
+        check_agent_options(args)
         args.func(args)
     except TrainingInterrupted as exc:  # a requested stop, not an error: 128 + the signal, like a shell
         print(f"multihyrl: {exc}", file=sys.stderr)

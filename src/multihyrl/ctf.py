@@ -502,7 +502,7 @@ def run_tournament(out, games: int = 200, seconds: float = 250.0, noise=DEFAULT_
     (still frames of game 0 of the first setting) and ctf.gif (that game animated) under `out`."""
     from tqdm import tqdm
 
-    from .experiments import make_controller
+    from .agents import make_controller
 
     noise = [tuple(float(v) for v in e) for e in noise]
     if games < 1 or (swap_bases and games % 2):

@@ -9,76 +9,18 @@ settings, and (all but random_layouts) the figure (PNG).
 
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
 from . import layouts, report
+from .agents import expand_layouts, make_controller, parse_attack
 from .artifacts import ROOT, agent_path, load_policy
-from .config import EVAL, PAPER, EnvConfig
+from .config import EVAL, EnvConfig
 from .errors import MultiHyRLError
-from .sim import PAPER_NOISE, Evaluation, PolicyController, SimConfig, SquareWave, evaluate, plot_evaluations
+from .plots import plot_evaluations
+from .sim import PAPER_NOISE, Evaluation, SimConfig, SquareWave, evaluate
 from .sim.evaluate import switch_counts
 from .sim.ics import for_layout
-
-HYBRID_FAMILIES = {
-    # e_p capped at the farthest training start from p* (EnvConfig.start_setpoint_max, docs/METHOD.md §10.2)
-    "hybrid": {"pi0": "clutter-pi0", "pi1": "clutter-pi1", "sets": None,
-               "e_p_cap": f"{PAPER.start_setpoint_max:g}"},
-    "hybrid-one-obstacle": {"pi0": "pi0", "pi1": "pi1", "sets": None},
-    "authors-hybrid": {"pi0": "authors-pi0", "pi1": "authors-pi1", "sets": "authors"},
-}
-"""The shipped MultiHyRL agents by name and the parts each starts from (`make_controller`):
-`hybrid` the package default (pi_0 / pi_1 trained among partner obstacles, this project's sets,
-e_p capped at the training range), `hybrid-one-obstacle` the default before it (pi_0 / pi_1 trained
-on the paper's one-obstacle task), `authors-hybrid` the authors' (docs/ARTIFACTS.md; docs/RESULTS.md)."""
-
-RENAMED = {"hybrid-clutter": "hybrid"}
-"""Agent names that changed, old -> new: an old name is refused with its new one."""
-
-
-def make_controller(agent: str):
-    """A controller from an agent name or file: `normal` (or any policy), or a MultiHyRL agent of
-    `HYBRID_FAMILIES` (`hybrid`, `hybrid-one-obstacle`, `authors-hybrid`: pi_0, pi_1 and sets under the
-    supervisor of Sec. 4.5; `FAMILY@K` its pair at training seed K, `artifacts.SEEDS`), optionally with parts
-    replaced:
-    `hybrid:pi0=A,pi1=B,sets=FILE,jump=eq11|eq37,hysteresis=on|off,band=BETA,turn_band=RAD,e_p_cap=M`
-    (agent names or files, `sets=authors` for the authors' sets, the jump map variant of
-    `hybrid.supervisor.JUMP_MAPS`, `hysteresis=off` for the ablation without hysteresis, `band=BETA`
-    for the focus rule with an overlap band of BETA metres, docs/METHOD.md §8.1, `turn_band=RAD` for
-    the heading error's hysteresis band, §10.1, 0 for the paper's supervisor, and `e_p_cap=METRES`
-    for the largest distance to p* the policies see, §10.2, 0 for off)."""
-    from .hybrid.sets import load
-    from .hybrid.supervisor import E_P_CAP, JUMP_MAPS, TURN_BAND, HybridController, centre_line_of
-    from .parsing import number
-
-    family = agent.partition(":")[0]
-    family, at, seed = family.partition("@")  # `hybrid@K`: the family's pair at training seed K
-    if family in RENAMED:
-        raise MultiHyRLError(f"--agent {agent}: '{family}' is now called '{RENAMED[family]}' (CHANGELOG.md)")
-    if family in HYBRID_FAMILIES:
-        seeded = {"pi0": f"{family}@{seed}.pi0", "pi1": f"{family}@{seed}.pi1"} if at else {}
-        parts = {"jump": "eq11", "hysteresis": "on", "band": "0", "turn_band": str(TURN_BAND),
-                 "e_p_cap": str(E_P_CAP), **HYBRID_FAMILIES[family], **seeded}
-        choices = {"jump": JUMP_MAPS, "hysteresis": ("on", "off")}
-        usage = (f"expected {family}:pi0=AGENT,pi1=AGENT,sets=FILE,jump={'|'.join(JUMP_MAPS)},"
-                 f"hysteresis=on|off,band=METRES,turn_band=RADIANS,e_p_cap=METRES (any subset)")
-        for item in filter(None, agent.partition(":")[2].split(",")):
-            key, eq, value = item.partition("=")
-            if key not in parts or not eq or not value or (key in choices and value not in choices[key]):
-                raise MultiHyRLError(f"--agent {agent}: {usage}, got '{item}'")
-            parts[key] = value
-        band = number(parts["band"], f"--agent {agent}: band", minimum=0.0)
-        turn_band = number(parts["turn_band"], f"--agent {agent}: turn_band", minimum=0.0, maximum=math.pi)
-        e_p_cap = number(parts["e_p_cap"], f"--agent {agent}: e_p_cap", minimum=0.0)
-        sets = load(ROOT / "authors" / "sets.npz" if parts["sets"] == "authors" else parts["sets"])
-        sets = sets.with_band(band) if band > 0 else sets
-        memoryless = parts["hysteresis"] == "off"
-        return HybridController(load_policy(parts["pi0"]), load_policy(parts["pi1"]), sets, name=agent,
-                                jump=parts["jump"], hysteresis=not memoryless,
-                                centre_line=centre_line_of(sets) if memoryless else None, turn_band=turn_band,
-                                e_p_cap=e_p_cap)
-    return PolicyController(load_policy(agent), name=str(agent))
 
 
 def summary_rows(evaluations: list[Evaluation]) -> list[dict]:
@@ -104,12 +46,11 @@ def run_grid(agents: list[str], layout_names: list[str], noise, *, ics: str = "p
              out: str | Path, stem: str, record: bool = True, title: str | None = None,
              progress: bool = True, attacks: tuple[str, ...] = (), env: EnvConfig = EVAL) -> dict:
     """Every agent x layout x noise setting; figure, tables and JSON under `out`. `attacks`
-    (`--attack KIND[:EPS_P,EPS_XI]` specs, `sim.attacks.parse_attack`) replace the square-wave
+    (`--attack KIND[:EPS_P,EPS_XI]` specs, `agents.parse_attack`) replace the square-wave
     settings `noise` when given; `env` is the simulation's environment (`SimConfig.env`). The
     progress bar counts (layout, agent) evaluations; the first of each compiles."""
     from tqdm import tqdm
 
-    from .sim.attacks import parse_attack
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -248,24 +189,6 @@ def robustness(out: str | Path, agents: tuple[str, ...] = (), seed: int = 0, pro
     return R.run(out, cfg, progress=progress)
 
 
-LAYOUT_GROUPS = ("validation", "holdout")  # shipped random layouts, artifacts/layouts/README.md
-
-
-def expand_layouts(names: list[str]) -> list[str]:
-    """Layout names or files, with `validation` / `holdout` standing for the shipped groups."""
-    out = []
-    for name in names:
-        out += [str(p) for p in sorted((ROOT / "layouts" / name).glob("*.json"))] if name in LAYOUT_GROUPS else [name]
-    return out
-
-
-def portable_layout_name(name: str) -> str:
-    """`name` as an artefact records it: a shipped group's file relative to the package's
-    artefacts (`layouts/holdout/r8-218.json`), so that no record carries the install path."""
-    path = Path(name)
-    return str(path.relative_to(ROOT)) if path.is_absolute() and path.is_relative_to(ROOT) else name
-
-
 def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noise=PAPER_NOISE, *,
                   ics: str = "circle:7:100", seed: int = 0, sets: str | None = None,
                   progress: bool = True, attacks: tuple[str, ...] = ()) -> list[dict]:
@@ -291,7 +214,6 @@ def select_hybrid(pi0s: list[str], pi1s: list[str], layout_names: list[str], noi
     policies = {a: replace(load_policy(a), name="candidate") for a in dict.fromkeys(pi0s + pi1s)}
     sha = {a: read_sidecar(agent_path(a)).get("params_sha256") for a in policies}
     cases = [(layouts.load(n), Path(n).stem if n.endswith(".json") else n) for n in expand_layouts(layout_names)]
-    from .sim.attacks import parse_attack
 
     groups = {name: [parse_attack(spec, layout) for spec in attacks] if attacks else [[SquareWave(*e) for e in noise]]
               for layout, name in cases}  # one batched evaluation per attack type

@@ -108,6 +108,21 @@ def check_writable(path: str | Path, what: str) -> None:
         raise MultiHyRLError(f"{what} '{path}' cannot be written (permission denied)")
 
 
+def check_folder_writable(path: str | Path, what: str) -> None:
+    """Before any work: the folder `path` exists as a writable folder, or can be made (its nearest
+    existing ancestor is a writable folder); nothing is created. One `MultiHyRLError` naming `what` otherwise."""
+    from .errors import MultiHyRLError
+
+    path = Path(path)
+    ancestor = path
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise MultiHyRLError(f"{what} '{path}': '{ancestor}' is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise MultiHyRLError(f"{what} '{path}' cannot be written (permission denied on '{ancestor}')")
+
+
 # ----------------------------------------------------------------------------- run-folder locks
 LOCK_NAME = ".lock"
 """The file that marks a run folder as being written (`folder_lock`)."""

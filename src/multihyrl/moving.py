@@ -22,6 +22,7 @@ import numpy as np
 
 from . import layouts, report
 from .config import EVAL, PAPER, EnvConfig, samples_of
+from .figures import pyplot, save_figure
 from .sim import SimConfig, SquareWave, evaluate
 from .sim.ics import free
 
@@ -155,8 +156,8 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
     starts per agent and noise setting; `env` is the simulation's environment."""
     from tqdm import tqdm
 
+    from .agents import make_controller
     from .animate import FrameDrawer, focused_set_masks, frame_samples, tracks_from, write_animation
-    from .experiments import make_controller
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -203,9 +204,8 @@ def fig8(out: str | Path, agents: tuple[str, ...] = ("normal", "hybrid"), seed: 
 def _still_frames(layout, schedule, tracks, sets, hybrid, cfg: MovingConfig, path: Path) -> Path:
     """Fig. 8's still frames: both vehicles, their squares, the current p*, and MultiHyRL's focused sets."""
     from .animate import FrameDrawer, focused_set_masks
-    from .plots import _pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     samples = np.array([int(round(t / PAPER.dt)) for t in cfg.frame_times])
     masks = (focused_set_masks(sets, layout, schedule, samples, tracks[hybrid].lam, 6.0, 160)
              if hybrid is not None else None)

@@ -41,6 +41,15 @@ def numbers(text: str, n: int | tuple[int, ...], what: str, **limits) -> tuple[f
     return tuple(number(p.strip(), what, **limits) for p in parts)
 
 
+def noise_budget(text: str, what: str) -> tuple[float, float]:
+    """`EPS_P,EPS_XI`: a position budget >= 0 (metres) and a heading budget in [0, pi] (radians;
+    a larger one wraps round, eq. 15's box on the angle means nothing past pi)."""
+    eps_p, eps_xi = numbers(text, 2, what, minimum=0.0)
+    if eps_xi > math.pi:
+        raise MultiHyRLError(f"{what}: the heading budget EPS_XI must be <= pi (3.14159), got {eps_xi:g}")
+    return eps_p, eps_xi
+
+
 def arg_type(what: str, **limits):
     """An argparse `type=` that parses one number with `number`'s limits."""
 

@@ -1,18 +1,18 @@
-"""Figures: layouts with the image footprint, trajectories, sets, critical points, hybrid arcs,
-and an RGB rasteriser for `render()`. Every figure has a title, axes in metres and a legend.
+"""Figures: layouts with the image footprint, trajectories, sets, critical points, hybrid arcs.
+Every figure has a title, axes in metres and a legend.
 
-Matplotlib is imported lazily (the Agg backend), so nothing here slows down the hot paths.
+Matplotlib is imported lazily (`figures.pyplot`, the Agg backend), so nothing here slows down the hot paths.
 """
 
 from __future__ import annotations
 
 import textwrap
-import threading
 from pathlib import Path
 
 import numpy as np
 
 from .config import PAPER, EnvConfig
+from .figures import pyplot, save_figure
 from .layouts import Layout
 from .types import EpisodeOutcome
 
@@ -22,62 +22,9 @@ def plural(n: int, noun: str) -> str:
     return f"{n} {noun}{'' if n == 1 else ('es' if noun.endswith(('s', 'sh', 'ch', 'x')) else 's')}"
 
 
-FIGURE_LOCK = threading.RLock()
-"""Held while a figure is drawn from a thread that may run beside another (a training's curve in
-`multihyrl reproduce`): matplotlib is not thread-safe (its mathtext parser fails when two threads
-lay out tick labels at once)."""
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def save_figure(fig, out: str | Path, dpi: int = 110, tight: bool = True) -> Path:
-    """tight_layout (unless the caller laid it out), create the folder, write the PNG, close the figure."""
-    plt = _pyplot()
-    if tight:
-        fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
-    plt.close(fig)
-    return out
-
-
-def render_rgb(layout: Layout, setpoint, pose=None, config: EnvConfig = PAPER, size: int = 400, t: float = 0.0):
-    """An RGB uint8 (size, size, 3) picture of the world: obstacles grey, p* red, vehicle orange,
-    its bird's-eye-view square yellow (the Gymnasium `render()`)."""
-    b = config.world_bound
-    axis = np.linspace(-b, b, size)
-    x, y = np.meshgrid(axis, axis[::-1])
-    rgb = np.full((size, size, 3), 255, np.uint8)
-    centres = np.asarray(layout.centres_at(t))
-    for c, r in zip(centres, np.asarray(layout.radii)):
-        rgb[(x - c[0]) ** 2 + (y - c[1]) ** 2 < r**2] = (128, 128, 128)
-    sp = np.asarray(setpoint)
-    rgb[(x - sp[0]) ** 2 + (y - sp[1]) ** 2 < (3 * 2 * b / size) ** 2] = (220, 0, 0)
-    if pose is not None:
-        p, theta = np.asarray(pose[0]), float(pose[1])
-        cos, sin = np.cos(theta), np.sin(theta)
-        bx = cos * (x - p[0]) + sin * (y - p[1])
-        by = -sin * (x - p[0]) + cos * (y - p[1])
-        h = config.half_width
-        edge = 2 * 2 * b / size
-        on_square = (np.maximum(np.abs(bx), np.abs(by)) <= h) & (np.maximum(np.abs(bx), np.abs(by)) > h - edge)
-        rgb[on_square] = (230, 190, 0)
-        body = (bx > -0.3) & (bx < 0.3) & (np.abs(by) < 0.5 * (0.3 - bx))
-        rgb[body] = (255, 120, 0)
-    return rgb
-
-
 def draw_obstacles(ax, layout: Layout, setpoint, t: float = 0.0, numbers: bool = False) -> None:
     """Grey discs for the obstacles and a red star at p* (the paper's convention)."""
-    plt = _pyplot()
+    plt = pyplot()
     for i, (c, r) in enumerate(zip(np.asarray(layout.centres_at(t)), np.asarray(layout.radii))):
         ax.add_patch(plt.Circle(tuple(c), float(r), color="0.5", zorder=2))
         if numbers:
@@ -90,7 +37,7 @@ def plot_layout(layout: Layout, setpoint, pose, out: str | Path, config: EnvConf
     """`multihyrl layout show`: the layout, p*, a sample pose with its image footprint, and that image."""
     from .env import observe
 
-    plt = _pyplot()
+    plt = pyplot()
     p, theta = np.asarray(pose[0], np.float32), float(pose[1])
     vector, image = observe(layout, setpoint, p, theta, config=config)
     fig, (ax, ax_img) = plt.subplots(1, 2, figsize=(11, 5.2), gridspec_kw={"width_ratios": [1.35, 1]})
@@ -118,7 +65,7 @@ def plot_critical_points(result: dict, out: str | Path, layout: Layout | None = 
     points in black, the obstacle and p* (the canonical setting)."""
     from . import layouts as L
 
-    plt = _pyplot()
+    plt = pyplot()
     layout = layout or L.load("canonical")
     fig, ax = plt.subplots(figsize=(7, 4.2))
     draw_obstacles(ax, layout, layout.setpoint)
@@ -143,7 +90,7 @@ def plot_pi_curve(rows: list[dict], out: str | Path, references: list[dict] = ()
     """MultiHyRL's failures against pi_0's training steps (`multihyrl reproduce`, stage pi_curve):
     all failures, those without noise and the collisions, of each row's episodes; each of
     `references` (other agents on the same episodes) is a horizontal line at its failures."""
-    plt = _pyplot()
+    plt = pyplot()
     steps = np.array([r["steps"] for r in rows]) / 1e6
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     ax.plot(steps, [r["failures"] for r in rows], "o-", label="failures, the four settings")
@@ -164,7 +111,7 @@ def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float
     M^ext_{0,l} only blue, M^ext_{1,l} only green, their overlap red; Voronoi boundaries black."""
     import jax.numpy as jnp
 
-    plt = _pyplot()
+    plt = pyplot()
     axis = np.arange(-extent, extent + 1e-9, resolution)
     gx, gy = np.meshgrid(axis, axis)
     pts = np.column_stack([gx.ravel(), gy.ravel()]).astype(np.float32)
@@ -261,7 +208,7 @@ def draw_trajectories(ax, episodes, dt: float) -> float:
 def _legend_handles(hybrid: bool, memoryless: bool):
     from matplotlib.lines import Line2D
 
-    plt = _pyplot()
+    plt = pyplot()
     handles = [Line2D([], [], ls="", marker="x", color="k", label="start"),
                Line2D([], [], ls="", marker="o", mfc="none", color="k", label="end"),
                plt.Circle((0, 0), 1, color="0.5", label="obstacle"),
@@ -277,7 +224,7 @@ def plot_evaluations(evaluations, out: str | Path, titles: list[str] | None = No
                      title: str | None = None) -> Path:
     """Trajectory panels in the style of Figs. 3 and 6: one panel per (evaluation, setting), with
     every outcome class counted in its title and one legend for the figure."""
-    plt = _pyplot()
+    plt = pyplot()
     panels = [(ev, i) for ev in evaluations for i in range(len(ev.attacks))]
     ncols = ncols or len(evaluations[0].attacks)
     nrows = int(np.ceil(len(panels) / ncols))
@@ -321,7 +268,7 @@ def plot_evaluations(evaluations, out: str | Path, titles: list[str] | None = No
 def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> Path:
     """One hybrid episode: the trajectory coloured by the active policy (pi_0 blue, pi_1 green)
     and q(t, j), lambda(t, j) against time (the value after each sample's jump)."""
-    plt = _pyplot()
+    plt = pyplot()
     arr = ev.setting(setting)
     if arr.trace is None or "q_switches" not in arr.stats:
         raise ValueError("plotting a hybrid arc needs a hybrid controller and record_trajectory=True")

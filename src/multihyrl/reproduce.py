@@ -39,15 +39,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import __version__
+from .agents import HYBRID_FAMILIES
 from .config import PAPER, EnvConfig, config_from_dict
 from .errors import MultiHyRLError, TrainingInterrupted
-from .experiments import HYBRID_FAMILIES
 from .hybrid.critical import CriticalConfig
 from .hybrid.partition import PartitionConfig
 from .hybrid.policies import FAR_START_HEADINGS, Clutter, Pursuit, Sway
 from .hybrid.supervisor import E_P_CAP, TURN_BAND
 from .learning.ppo import PPOConfig
 from .parsing import check_config, ranged
+from .reproduce_report import fine_tune_dirs, write_report
 
 if TYPE_CHECKING:
     from .learning.train import StopSignals
@@ -239,10 +240,44 @@ def load_config(path: str | Path | None, quick: bool = False, seed: int | None =
     if seed is not None:
         base = dataclasses.replace(base, seed=seed)
     check_config(base, f"--config '{path}'" if path is not None else "reproduce")
+    check_specs(base, f"--config '{path}'" if path is not None else "reproduce")
     if any(not isinstance(k, int) or isinstance(k, bool) or k < 0 for k in base.seeds) or len(set(base.seeds)) != len(
             base.seeds):
         raise MultiHyRLError(f"seeds must be distinct integers >= 0, got {list(base.seeds)}")
     return base
+
+
+def check_specs(cfg: ReproduceConfig, where: str) -> None:
+    """Before any work, the config's strings and pairs that name things: every start spec, the
+    compared agents, the robustness attacks and layouts, the noise budgets and the upstream; one
+    `MultiHyRLError` naming the field otherwise."""
+    from .agents import expand_layouts, make_controller
+    from .layouts import load as load_layout
+    from .parsing import noise_budget
+    from .robustness import check_attack
+    from .sim.ics import parse as parse_ics
+
+    ex = cfg.experiments
+    checks: list[tuple[str, Callable[[], object]]] = []
+    starts = {"experiments.paper_ics": ex.paper_ics, "experiments.random_layouts.ics": ex.random_layouts.ics,
+              "experiments.random_layouts_away.ics": ex.random_layouts_away.ics,
+              "experiments.pi_curve.ics": ex.pi_curve.ics, "experiments.robustness_ics": ex.robustness_ics,
+              "selection.layouts.ics": cfg.selection.layouts.ics, "selection.away_ics": cfg.selection.away_ics}
+    checks += [(name, lambda spec=spec: parse_ics(spec, (0.0, 0.0))) for name, spec in starts.items() if spec]
+    checks += [(name, lambda b=b: noise_budget(",".join(str(v) for v in b), "EPS_P,EPS_XI"))
+               for name, budgets in (("experiments.robustness_budgets", ex.robustness_budgets),
+                                     ("experiments.ctf_noise", ex.ctf_noise)) for b in budgets]
+    checks += [("experiments.compare", lambda a=a: make_controller(a)) for a in ex.compare]
+    checks += [("experiments.robustness_attacks", lambda k=k: check_attack(k)) for k in ex.robustness_attacks]
+    checks += [("experiments.robustness_layouts", lambda n=n: load_layout(n))
+               for n in expand_layouts(list(ex.robustness_layouts))]
+    for name, check in checks:
+        try:
+            check()
+        except MultiHyRLError as exc:
+            raise MultiHyRLError(f"{where}: {name}: {exc}") from None
+    if cfg.upstream not in ("", "train", "shipped") and not Path(cfg.upstream).is_dir():
+        raise MultiHyRLError(f"{where}: upstream must be \"train\", \"shipped\" or a run folder, got {cfg.upstream!r}")
 
 
 def _merge(base: dict, update: dict) -> dict:
@@ -488,12 +523,6 @@ def _run_pi(ctx: Context, q: int) -> None:
             _fine_tune(ctx, q, training, tune, cfg, seed, pi_dir(ctx, q, seed) / (f"tune-{k}" if k else ""),
                        pi_dir(ctx, q, seed) / f"tune-{k + 1}", loaded, meta)
         _drop_fine_tunes_beyond(pi_dir(ctx, q, seed), len(training.fine_tunes))
-
-
-def fine_tune_dirs(here: Path) -> list[Path]:
-    """A pi stage's fine-tune folders `here/tune-K/`, in order of K."""
-    found = [p for p in here.glob("tune-*") if p.name.removeprefix("tune-").isdigit()]
-    return sorted(found, key=lambda p: int(p.name.removeprefix("tune-")))
 
 
 def _drop_fine_tunes_beyond(here: Path, kept: int) -> None:
@@ -1124,7 +1153,6 @@ def _reproduce(out: Path, cfg: ReproduceConfig, *, start_from: str | None, until
             digests[name] = outputs_digest(record)
     seconds = time.perf_counter() - t0
     provenance = write_provenance(out, cfg, records, seconds)
-    from .reproduce_report import write_report
 
     report = write_report(out, cfg, records)
     log(f"[reproduce] wrote {report} and {provenance} ({seconds:.1f} s)")

@@ -9,7 +9,13 @@ import shutil
 from pathlib import Path
 
 from . import report
-from .reproduce import fine_tune_dirs
+
+
+def fine_tune_dirs(here: Path) -> list[Path]:
+    """A pi stage's fine-tune folders `here/tune-K/`, in order of K."""
+    found = [p for p in here.glob("tune-*") if p.name.removeprefix("tune-").isdigit()]
+    return sorted(found, key=lambda p: int(p.name.removeprefix("tune-")))
+
 
 PAPER_CLAIMS = {
     "check": "the normal agent reaches p* from the training starts (Sec. 3.2)",

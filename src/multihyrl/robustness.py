@@ -24,6 +24,7 @@ import numpy as np
 
 from . import layouts, report
 from .config import EVAL, EnvConfig
+from .figures import pyplot, save_figure
 from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, as_signal, evaluate
 from .sim.attacks import box_offsets, search_attack
 from .sim.ics import for_layout
@@ -230,7 +231,7 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     import jax
     from tqdm import tqdm
 
-    from .experiments import expand_layouts, make_controller, portable_layout_name
+    from .agents import expand_layouts, make_controller, portable_layout_name
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -279,8 +280,8 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
 
 def band_of(agent: str) -> float:
     """The band rule's beta of a MultiHyRL agent spec (`hybrid:...,band=B`, any of
-    `experiments.HYBRID_FAMILIES`), 0 for any other agent."""
-    from .experiments import HYBRID_FAMILIES
+    `agents.HYBRID_FAMILIES`), 0 for any other agent."""
+    from .agents import HYBRID_FAMILIES
 
     for item in agent.partition(":")[2].split(",") if agent.partition(":")[0] in HYBRID_FAMILIES else ():
         key, _, value = item.partition("=")
@@ -332,9 +333,8 @@ def _table(summary: list[dict]) -> list[dict]:
 def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path:
     """Success against the budget: one panel per attack (columns), eps_p sweep (top) and eps_xi
     sweep (bottom), one line per agent, 95% intervals as bands."""
-    from .plots import _pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     attacks = list(dict.fromkeys(s["attack"] for s in summary))
     agents = list(dict.fromkeys(s["agent"] for s in summary))
     sweeps = [(k, o) for k, o in (("eps_p", "eps_xi"), ("eps_xi", "eps_p"))

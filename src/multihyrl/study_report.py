@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import report
+from .figures import pyplot, save_figure
 from .reproduce import ReproduceConfig
 
 
@@ -301,9 +302,8 @@ def target_lines(seeds: dict[int, Headline], references: dict[str, Headline]) ->
 
 def plot_seeds(seeds: dict[int, Headline], references: dict[str, Headline], aggregates: dict, path: Path) -> Path:
     """One panel per metric: a dot per training seed, the median with its interval, the references as lines."""
-    from .plots import _pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     n = len(METRICS)
     cols = 4
     fig, axes = plt.subplots(math.ceil(n / cols), cols, figsize=(4 * cols, 2.6 * math.ceil(n / cols)))
@@ -342,7 +342,6 @@ def plot_profile(runs: dict[int, Path], references: dict[str, Headline], reps: i
     from rliable import library as rly
     from rliable import plot_utils
 
-    from .plots import _pyplot, save_figure
 
     first = next(iter(runs.values()))
     runs = [r for here in runs.values() if (r := per_layout_success(here, None)) is not None]
@@ -356,7 +355,7 @@ def plot_profile(runs: dict[int, Path], references: dict[str, Headline], reps: i
     taus = np.linspace(0.8, 1.0, 41)
     with seeded_numpy(0):
         profiles, cis = rly.create_performance_profile(scores, taus, reps=max(100, reps // 10))
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=cis, ax=ax,
                                          xlabel="success rate per layout and setting (tau)",

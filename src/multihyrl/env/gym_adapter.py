@@ -3,6 +3,11 @@
 A thin, single-environment wrapper over the functional env (jitted reset/step). Observations
 are {"image": uint8 (1, 64, 64), "vector": float32 (2,)}; actions Box([-1, 1]^2) (clipped
 by the env). Reaching p* is `terminated`; the 200-step horizon is `truncated`.
+
+The image follows Stable-Baselines3's image convention: uint8 in [0, 255], channels first, an
+obstacle pixel 255 (`IMAGE_SCALE` times the env's 0/1 pixel), so SB3 sees an image and divides
+it by 255 before the network (`multihyrl.sb3`). The project's own `Policy` takes the 0/1 image:
+divide the Gymnasium image by `IMAGE_SCALE` before calling it.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ from ..layouts import Layout, load
 from .core import EnvParams, get_obs, initial_state, step
 
 ENV_ID = "MultiHyRL/BirdsEyeView-v0"
+IMAGE_SCALE = 255
+"""The Gymnasium image's value of an obstacle pixel (the env's own image is 0/1, Sec. 3.1)."""
 
 
 class BirdsEyeViewEnv(gym.Env):
@@ -34,7 +41,7 @@ class BirdsEyeViewEnv(gym.Env):
         self.render_mode = render_mode
         n = config.n_res
         self.observation_space = spaces.Dict({
-            "image": spaces.Box(0, 1, shape=(1, n, n), dtype=np.uint8),
+            "image": spaces.Box(0, IMAGE_SCALE, shape=(1, n, n), dtype=np.uint8),
             "vector": spaces.Box(np.array([0.0, -np.pi], np.float32),
                                  np.array([max_setpoint_distance(config), np.pi], np.float32), dtype=np.float32),
         })
@@ -46,7 +53,8 @@ class BirdsEyeViewEnv(gym.Env):
         self._key = jax.random.PRNGKey(0)
 
     def _to_gym(self, obs) -> dict:
-        return {"image": np.asarray(obs.image, np.uint8)[None], "vector": np.asarray(obs.vector, np.float32)}
+        image = np.asarray(obs.image, np.uint8) * np.uint8(IMAGE_SCALE)
+        return {"image": image[None], "vector": np.asarray(obs.vector, np.float32)}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -67,10 +75,34 @@ class BirdsEyeViewEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from ..plots import render_rgb
-
         state = None if self._state is None else (np.asarray(self._state.position), float(self._state.heading))
         return render_rgb(self.layout, np.asarray(self.params.setpoint), state, self.config)
+
+
+def render_rgb(layout: Layout, setpoint, pose=None, config: EnvConfig = PAPER, size: int = 400, t: float = 0.0):
+    """An RGB uint8 (size, size, 3) picture of the world: obstacles grey, p* red, vehicle orange,
+    its bird's-eye-view square yellow (the Gymnasium `render()`)."""
+    b = config.world_bound
+    axis = np.linspace(-b, b, size)
+    x, y = np.meshgrid(axis, axis[::-1])
+    rgb = np.full((size, size, 3), 255, np.uint8)
+    centres = np.asarray(layout.centres_at(t))
+    for c, r in zip(centres, np.asarray(layout.radii)):
+        rgb[(x - c[0]) ** 2 + (y - c[1]) ** 2 < r**2] = (128, 128, 128)
+    sp = np.asarray(setpoint)
+    rgb[(x - sp[0]) ** 2 + (y - sp[1]) ** 2 < (3 * 2 * b / size) ** 2] = (220, 0, 0)
+    if pose is not None:
+        p, theta = np.asarray(pose[0]), float(pose[1])
+        cos, sin = np.cos(theta), np.sin(theta)
+        bx = cos * (x - p[0]) + sin * (y - p[1])
+        by = -sin * (x - p[0]) + cos * (y - p[1])
+        h = config.half_width
+        edge = 2 * 2 * b / size
+        on_square = (np.maximum(np.abs(bx), np.abs(by)) <= h) & (np.maximum(np.abs(bx), np.abs(by)) > h - edge)
+        rgb[on_square] = (230, 190, 0)
+        body = (bx > -0.3) & (bx < 0.3) & (np.abs(by) < 0.5 * (0.3 - bx))
+        rgb[body] = (255, 120, 0)
+    return rgb
 
 
 def max_setpoint_distance(config: EnvConfig = PAPER) -> float:

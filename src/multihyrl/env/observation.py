@@ -50,9 +50,9 @@ def obstacles_in_body_frame(layout: Layout, position, heading, t=0.0):
 
 
 def image_terms(layout: Layout, position, heading, t=0.0, config: EnvConfig = PAPER):
-    """Per visible obstacle k: row_room[k] = r_k^2 - (y_i - dy_k)^2 and col_sq[k] = (x_j - dx_k)^2.
+    """Per visible obstacle k: `row_room[k] = r_k^2 - (y_i - dy_k)^2` and `col_sq[k] = (x_j - dx_k)^2`.
 
-    A pixel (i, j) is inside obstacle k when col_sq[k][j] < row_room[k][i] (strict), so the
+    A pixel (i, j) is inside obstacle k when `col_sq[k][j] < row_room[k][i]` (strict), so the
     per-pixel test of Sec. 3.1's image separates into a row term and a column term.
     Shapes (k, ..., n_res): 2 k n_res floats describe a whole image.
     """

@@ -32,6 +32,7 @@ import numpy as np
 from .. import env as E
 from .. import layouts
 from ..config import PAPER, EnvConfig
+from ..parsing import ranged
 
 
 @dataclass(frozen=True)
@@ -40,13 +41,13 @@ class CriticalConfig:
 
     x_range: tuple[float, float] = (-5.0, -2.5)
     y_range: tuple[float, float] = (-1.0, 1.0)
-    grid: int = 20
-    n_rp: int = 4
-    horizon_steps: int = 100
-    eta: float = 5.0
-    beta: float = 0.8
-    n_it: int = 20
-    n_cp: int = 50
+    grid: int = ranged(20, 2)
+    n_rp: int = ranged(4, 1)
+    horizon_steps: int = ranged(100, 1)
+    eta: float = ranged(5.0, 0, exclusive=True)
+    beta: float = ranged(0.8, 0, exclusive=True, maximum=1)
+    n_it: int = ranged(20, 1)
+    n_cp: int = ranged(50, 1)
     layout: str = "canonical"
     env: EnvConfig = field(default_factory=lambda: PAPER)
 

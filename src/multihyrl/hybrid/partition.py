@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..config import CANONICAL_OBSTACLE, CANONICAL_SETPOINT, PAPER
+from ..parsing import ranged
 
 
 @dataclass(frozen=True)
@@ -44,20 +45,21 @@ class PartitionConfig:
     """The partition's constants (docs/METHOD.md §7), the canonical setting, and the cache grid."""
 
     obstacle: tuple[float, float] = CANONICAL_OBSTACLE
-    obstacle_radius: float = PAPER.obstacle_radius
+    obstacle_radius: float = ranged(PAPER.obstacle_radius, 0, exclusive=True)
     setpoint: tuple[float, float] = CANONICAL_SETPOINT
-    rho: float = 0.5
-    dilation_angles: int = 100
-    c5_max: float = 2.0
-    c6: float = 0.2
-    grid: int = 300
-    extent: float = 6.0
-    svm_C: float = 1.0
+    rho: float = ranged(0.5, 0, exclusive=True)
+    dilation_angles: int = ranged(100, 1)
+    c5_max: float = ranged(2.0, 0, exclusive=True)
+    c6: float = ranged(0.2, 0, exclusive=True)
+    grid: int = ranged(300, 2)
+    extent: float = ranged(6.0, 0, exclusive=True)
+    svm_C: float = ranged(1.0, 0, exclusive=True)
     svm_gamma: str | float = "auto"
     keep_rough_overlap: bool = True  # label 2 wherever S1-S3 say so, after smoothing (a deviation)
     s3_outside_obstacle: bool = False  # True: the S3 band stops at the obstacle (Sec. 4.3's text)
-    cache_resolution: float = 0.01
-    cache_extent: float = 15.0  # covers every world point mapped into the canonical frame (B.2)
+    cache_resolution: float = ranged(0.01, 0, exclusive=True)
+    # covers every world point mapped into the canonical frame (B.2)
+    cache_extent: float = ranged(15.0, 0, exclusive=True)
 
     def replace(self, **changes) -> "PartitionConfig":
         return dataclasses.replace(self, **changes)

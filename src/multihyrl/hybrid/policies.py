@@ -47,6 +47,7 @@ from .. import layouts
 from ..config import PAPER, EnvConfig
 from ..layouts import Layout
 from ..learning.ppo import Task
+from ..parsing import ranged
 from .sets import Sets, transform
 
 
@@ -94,10 +95,10 @@ class Clutter:
     max_partners = 0 is the paper's one-obstacle task.
     """
 
-    max_partners: int = 0
-    min_separation: float = 2.9
-    max_separation: float = 4.2
-    tries: int = 8
+    max_partners: int = ranged(0, 0)
+    min_separation: float = ranged(2.9, 0, exclusive=True)
+    max_separation: float = ranged(4.2, 0, exclusive=True)
+    tries: int = ranged(8, 1)
 
     def __post_init__(self):
         if self.max_partners < 0:

@@ -82,11 +82,8 @@ def jump_map(members, q, lam, key, variant: str = "eq11", nearest=None):
 
 
 TURN_BAND = 0.5
-"""The default `turn_band` of the MultiHyRL agents (radians; 0: the paper's supervisor). 0.5 was chosen
-on the random layouts of seeds 6001+ and made the default by docs/results/clutter/RULE.md, Rule 11,
-scored on fresh random layouts: from starts facing away from p* 35 failures of 5,280 against 840
-without it, from p* 9 m behind 13 of 1,600 against 208, every other count the same or better
-(docs/METHOD.md §10.1, docs/NOTES.md "The turn band")."""
+"""The default `turn_band` of the MultiHyRL agents (radians; 0: the paper's supervisor), chosen on
+random layouts and scored on others: docs/METHOD.md §10.1 gives the rule and its measured effect."""
 
 
 TURN_GATE = 1.0

@@ -97,7 +97,18 @@ def pose_facing_obstacle(layout: "Layout", setpoint, index: int = 0, gap: float 
 
 
 def _is_concrete(x: Any) -> bool:
-    return isinstance(x, (list, tuple, int, float, np.ndarray, np.generic))
+    """Not a JAX array or tracer (those are used as they are, inside jitted code)."""
+    return not isinstance(x, jax.Array)  # a tracer is a jax.Array too
+
+
+def _floats(value, label: str, name: str) -> np.ndarray:
+    """`value` as float64, or a `LayoutError` naming the field (a string, a ragged list)."""
+    if isinstance(value, str | bytes | bool) or (isinstance(value, np.ndarray) and value.dtype == bool):
+        raise LayoutError(f"layout '{name}': {label} must be numbers, got {value!r}"[:300])
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise LayoutError(f"layout '{name}': {label} must be numbers ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -124,14 +135,14 @@ class Layout:
     def __post_init__(self):
         if not (_is_concrete(self.centres) and _is_concrete(self.radii) and _is_concrete(self.setpoint)):
             return  # JAX arrays given directly: used as they are, not checked
-        centres = np.asarray(self.centres, dtype=np.float64)
+        centres = _floats(self.centres, "centres", self.name)
         if centres.ndim != 2 or centres.shape[-1] != 2 or centres.shape[0] < 1:
             raise LayoutError(f"layout '{self.name}': centres must have shape (N, 2) with N >= 1, got {centres.shape}")
-        radii = np.broadcast_to(np.asarray(self.radii, dtype=np.float64), centres.shape[:1]).copy() \
-            if np.ndim(self.radii) == 0 else np.asarray(self.radii, dtype=np.float64)
+        radii = _floats(self.radii, "radii", self.name)
+        radii = np.broadcast_to(radii, centres.shape[:1]).copy() if radii.ndim == 0 else radii
         if radii.shape != centres.shape[:1]:
             raise LayoutError(f"layout '{self.name}': {radii.shape[0]} radii for {centres.shape[0]} obstacles")
-        setpoint = np.asarray(self.setpoint, dtype=np.float64)
+        setpoint = _floats(self.setpoint, "setpoint", self.name)
         if setpoint.shape != (2,):
             raise LayoutError(f"layout '{self.name}': setpoint must be two numbers, got shape {setpoint.shape}")
         for label, arr in (("centres", centres), ("radii", radii), ("setpoint", setpoint)):
@@ -148,10 +159,13 @@ class Layout:
         object.__setattr__(self, "radii", radii.astype(np.float32))
         object.__setattr__(self, "setpoint", setpoint.astype(np.float32))
         object.__setattr__(self, "relaxes", tuple(self.relaxes))
-        cycle = tuple(tuple(float(v) for v in p) for p in self.setpoint_cycle)
-        if cycle and (any(len(p) != 2 for p in cycle) or not np.allclose(cycle[0], setpoint)):
+        cycle = _floats(self.setpoint_cycle, "setpoint_cycle", self.name).reshape(-1, 2) \
+            if len(self.setpoint_cycle) else np.zeros((0, 2))
+        cycle = tuple(tuple(float(v) for v in p) for p in cycle)
+        if cycle and (len(cycle) != len(self.setpoint_cycle) or not np.allclose(cycle[0], setpoint)):
             raise LayoutError(f"layout '{self.name}': setpoint_cycle must be [x, y] points starting at the setpoint")
-        if cycle and not (math.isfinite(self.setpoint_period) and self.setpoint_period > 0):
+        period = _floats(self.setpoint_period, "setpoint_period", self.name)
+        if cycle and not (period.ndim == 0 and math.isfinite(period) and period > 0):
             raise LayoutError(f"layout '{self.name}': setpoint_period must be a finite number > 0")
         object.__setattr__(self, "setpoint_cycle", cycle)
         _check_geometry(self)
@@ -270,8 +284,24 @@ def check_setpoint(layout: Layout, setpoint, config: EnvConfig = PAPER) -> np.nd
     return p
 
 
+def check_inside_world(layout: Layout, config: EnvConfig = PAPER) -> None:
+    """A `LayoutError` naming the first obstacle that is not wholly inside the world box [-b, b]^2
+    (at every check time of a moving layout). Part of `validate`, not of `Layout(...)`: internal
+    layouts park unused obstacle slots far outside the world (`adversary.layout_pool`)."""
+    centres = _centre_samples(layout)
+    radii = np.asarray(layout.radii, np.float64)
+    b = config.world_bound
+    outside = np.flatnonzero(np.max(np.abs(centres), axis=(0, 2)) + radii >= b)
+    if outside.size:
+        i = int(outside[0])
+        c = np.asarray(layout.centres, np.float64)[i]
+        raise LayoutError(f"layout '{layout.name}': obstacle {i + 1} (centre ({c[0]:g}, {c[1]:g}), radius "
+                          f"{radii[i]:g}) is not inside the world [-{b:g}, {b:g}]^2"
+                          + (f"; also obstacle(s) {_names(outside[1:])}" if outside.size > 1 else ""))
+
+
 def _check_geometry(layout: Layout) -> None:
-    """Hard errors: obstacles that overlap, or a set point inside an obstacle."""
+    """Hard errors: obstacles that overlap, or a set point outside the world or inside an obstacle."""
     centres = _centre_samples(layout)
     radii = np.asarray(layout.radii, np.float64)
     for i, j in itertools.combinations(range(layout.n_obstacles), 2):
@@ -335,7 +365,9 @@ class Violation:
 
 def validate(layout: Layout, setpoint=None, config: EnvConfig = PAPER) -> list[Violation]:
     """Every violation of (O1)-(O3) (Sec. 3.1, read as docs/METHOD.md §9), for the given set point
-    (a `LayoutError` if that set point is outside the world or inside an obstacle)."""
+    (a `LayoutError` if an obstacle is not inside the world, or that set point is outside the world
+    or inside an obstacle)."""
+    check_inside_world(layout, config)
     setpoint = check_setpoint(layout, layout.setpoint if setpoint is None else setpoint, config)
     radii = np.asarray(layout.radii, np.float64)
     centres = _centre_samples(layout)

@@ -89,44 +89,84 @@ def names() -> list[str]:
     return list(NAMED)
 
 
-def from_dict(data: dict, default_name: str = "custom") -> Layout:
-    """A layout from the documented schema (see the module docstring)."""
-    if not isinstance(data, dict):
-        raise LayoutError(f"layout file must hold a table/object, got {type(data).__name__}")
-    known = {"name", "centres", "radii", "setpoint", "relaxes", "motion", "setpoint_cycle", "setpoint_period"}
-    extra = sorted(set(data) - known)
+def _is_real(x) -> bool:
+    """A JSON / TOML number (a bool is not one)."""
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _is_point(x) -> bool:
+    return isinstance(x, list | tuple) and len(x) == 2 and all(_is_real(v) for v in x)
+
+
+LAYOUT_FIELDS = {
+    "name": (lambda x: isinstance(x, str) and x != "", "a non-empty string"),
+    "centres": (lambda x: isinstance(x, list | tuple) and len(x) > 0 and all(_is_point(c) for c in x),
+                "a non-empty list of [x, y] number pairs"),
+    "radii": (lambda x: _is_real(x) or (isinstance(x, list | tuple) and all(_is_real(r) for r in x)),
+              "a number or a list of numbers, one per obstacle"),
+    "setpoint": (_is_point, "an [x, y] pair of numbers"),
+    "relaxes": (lambda x: isinstance(x, list | tuple) and all(isinstance(p, str) for p in x),
+                "a list of property names such as [\"O2\"]"),
+    "motion": (lambda x: isinstance(x, dict), "a table {\"type\": \"oscillation\", ...}"),
+    "setpoint_cycle": (lambda x: isinstance(x, list | tuple) and all(_is_point(p) for p in x),
+                       "a list of [x, y] number pairs"),
+    "setpoint_period": (lambda x: _is_real(x) and x > 0, "a number > 0 (seconds)"),
+}
+"""Every field of a layout file: a check of its JSON / TOML value and what it must be (docs/LAYOUTS.md)."""
+
+
+def check_fields(data: dict, name: str) -> None:
+    """Refuse, with one `LayoutError` naming the field, a layout table with an unknown field, no
+    `centres`, or a field whose value is not of its kind (`LAYOUT_FIELDS`); the numbers' values
+    (finite, positive radii, inside the world) are `Layout`'s checks."""
+    extra = sorted(set(data) - set(LAYOUT_FIELDS))
     if extra:
-        raise LayoutError(f"unknown key(s) in layout: {extra}; known keys: {sorted(known)}")
+        raise LayoutError(f"unknown key(s) in layout: {extra}; known keys: {sorted(LAYOUT_FIELDS)}")
     if "centres" not in data:
         raise LayoutError("layout needs 'centres': a list of [x, y] pairs")
-    name = str(data.get("name", default_name))
+    for key, value in data.items():
+        ok, expected = LAYOUT_FIELDS[key]
+        if not ok(value):
+            raise LayoutError(f"layout '{name}': '{key}' must be {expected}, got {value!r}"[:300])
+
+
+def from_dict(data: dict, default_name: str = "custom") -> Layout:
+    """A layout from the documented schema (see the module docstring), each field checked first (`check_fields`)."""
+    if not isinstance(data, dict):
+        raise LayoutError(f"layout file must hold a table/object, got {type(data).__name__}")
+    name = data.get("name", default_name)
+    check_fields(data, str(name))
     motion = None
     if "motion" in data:
         motion = _motion_from_dict(data["motion"], len(data["centres"]), name)
-    try:
-        return Layout(centres=data["centres"], radii=data.get("radii", PAPER.obstacle_radius),
-                      setpoint=data.get("setpoint", (0.0, 0.0)), name=name, motion=motion,
-                      relaxes=tuple(data.get("relaxes", ())),
-                      setpoint_cycle=tuple(tuple(p) for p in data.get("setpoint_cycle", ())),
-                      setpoint_period=float(data.get("setpoint_period", math.inf)))
-    except (TypeError, ValueError) as exc:
-        raise LayoutError(f"layout '{name}': malformed values ({exc})") from None
+    return Layout(centres=data["centres"], radii=data.get("radii", PAPER.obstacle_radius),
+                  setpoint=data.get("setpoint", (0.0, 0.0)), name=name, motion=motion,
+                  relaxes=tuple(data.get("relaxes", ())),
+                  setpoint_cycle=tuple(tuple(p) for p in data.get("setpoint_cycle", ())),
+                  setpoint_period=float(data.get("setpoint_period", math.inf)))
 
 
-def _motion_from_dict(m, n: int, name: str) -> Oscillation:
-    if not isinstance(m, dict) or m.get("type") != "oscillation":
-        raise LayoutError(f"layout '{name}': motion must be {{\"type\": \"oscillation\", ...}}")
-    try:
-        amplitude = tuple(tuple(float(v) for v in a) for a in m["amplitude"])
-        phase = tuple(float(v) for v in m.get("phase", [0.0] * n))
-        period = float(m["period"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise LayoutError(f"layout '{name}': malformed motion ({exc})") from None
-    if len(amplitude) != n or len(phase) != n or any(len(a) != 2 for a in amplitude):
-        raise LayoutError(f"layout '{name}': motion needs one [ax, ay] amplitude and one phase per obstacle")
-    if not (math.isfinite(period) and period > 0):
-        raise LayoutError(f"layout '{name}': motion period must be > 0")
-    return Oscillation(amplitude=amplitude, omega=2 * math.pi / period, phase=phase)
+MOTION_FIELDS = {"type", "amplitude", "period", "phase"}
+
+
+def _motion_from_dict(m: dict, n: int, name: str) -> Oscillation:
+    """App. C.1's oscillating obstacles from a layout file's `motion` table, every field checked."""
+    extra = sorted(set(m) - MOTION_FIELDS)
+    if m.get("type") != "oscillation" or extra:
+        raise LayoutError(f"layout '{name}': motion must be {{\"type\": \"oscillation\", \"amplitude\": ..., "
+                          f"\"period\": ..., \"phase\": ...}}" + (f" (unknown key(s) {extra})" if extra else ""))
+    amplitude, phase, period = m.get("amplitude"), m.get("phase", [0.0] * n), m.get("period")
+    if not (isinstance(amplitude, list | tuple) and len(amplitude) == n and all(_is_point(a) for a in amplitude)):
+        raise LayoutError(f"layout '{name}': motion 'amplitude' must be one [ax, ay] number pair per obstacle ({n})")
+    if not (isinstance(phase, list | tuple) and len(phase) == n and all(_is_real(v) for v in phase)):
+        raise LayoutError(f"layout '{name}': motion 'phase' must be one number per obstacle ({n})")
+    if not (_is_real(period) and math.isfinite(period) and period > 0):
+        raise LayoutError(f"layout '{name}': motion 'period' must be a finite number > 0 (seconds), got {period!r}")
+    values = [v for a in amplitude for v in a] + list(phase)
+    if not all(math.isfinite(v) for v in values):
+        raise LayoutError(f"layout '{name}': motion amplitudes and phases must be finite numbers")
+    return Oscillation(amplitude=tuple(tuple(float(v) for v in a) for a in amplitude),
+                       omega=2 * math.pi / float(period), phase=tuple(float(v) for v in phase))
 
 
 def read_file(path: str | Path) -> Layout:

@@ -35,8 +35,8 @@ import jax
 import numpy as np
 
 from ..errors import CheckpointError, TrainingInterrupted
+from ..figures import FIGURE_LOCK, pyplot, save_figure
 from ..files import folder_lock
-from ..plots import FIGURE_LOCK
 from .checkpoint import has_run, load_run, save_agent, save_run
 from .ppo import PPOConfig, Task, make_train
 
@@ -103,11 +103,10 @@ checkpoint of a run always does. A paper-budget update takes seconds, so its cur
 
 
 def plot_curve(rows: list[dict], out: Path, title: str) -> None:
-    from ..plots import _pyplot, save_figure
 
     if not rows:
         return
-    plt = _pyplot()
+    plt = pyplot()
     steps = np.array([r["steps"] for r in rows]) / 1e6
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     axes[0].plot(steps, [r["mean_return"] for r in rows])

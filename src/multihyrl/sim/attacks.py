@@ -18,6 +18,10 @@ as for the square wave.
 - `SwitchAttack` (white box against MultiHyRL): a perceived position in M^ext_{1-q,lambda} outside
   M^ext_{q,lambda} (a forced q jump) when the box holds one, else one outside the focus set
   D^fcs_lambda (a lambda jump), else the one closest to the boundary of M^ext_{q,lambda}.
+- `RecedingHorizonAttack` (`mpc`): closed loop. Per sample, N candidate sequences over the next
+  `horizon` samples are rolled out with the victim in the loop (policy, logic, hold, dynamics and
+  events exactly as the harness), refined by the cross-entropy method; the first element of the
+  best is applied. The costliest: about N x horizon victim evaluations per sample.
 - `box_offsets`: the corners, edge and face midpoints of the box, the constant offsets that the
   `bias` attack of `experiment robustness` tries one by one (its worst per start counts).
 
@@ -37,7 +41,9 @@ import numpy as np
 from ..config import EVAL, EnvConfig
 from ..env import boundary_distance, error_vector, integrate, render_image_batch_last_in_scan
 from ..layouts import Layout, SetpointSchedule
-from ..types import Attack, Perceived
+from ..types import Attack, EpisodeOutcome, Perceived
+from .noise import square_wave_sign
+from .simulate import SampleAndHold, SimConfig
 
 UNIT_BOX = np.array([s for s in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(s)], np.float32)
 """The 26 corners, edge and face midpoints of the unit box [-1, 1]^3 (dx, dy, dtheta)."""
@@ -166,12 +172,100 @@ class SwitchAttack(SearchAttack):
         return 4.0 * forced_q + 2.0 * out_focus - depth
 
 
-for _cls in (ActionAttack, LookaheadAttack, SwitchAttack):
+MPC_FIXED = FIXED_CANDIDATES
+"""The 8 fixed directions of `mpc` (the position corners and edge midpoints, dtheta at +1), each
+tried constant and alternating (eq. 15's m_sgn); other headings come from the random candidates
+and the refinement."""
+
+
+@dataclass(frozen=True)
+class RecedingHorizonAttack(SearchAttack):
+    """`mpc`: at each sample, N candidate perturbation sequences over the next `horizon` samples are
+    rolled out with the victim in the loop (`simulate.SampleAndHold` from the episode's true state
+    and logic: the victim's policy, supervisor logic, hold, dynamics and event detection, as the
+    harness runs them), scored by the failure objective at the end of the horizon
+
+        10 * (collision or out of bounds) - 10 * reached + |p - p*| - 2 min(min clearance, 1),
+
+    and the first element of the best is applied (model-predictive control of the attacker).
+    A candidate is a direction u of the unit box held for the horizon, constant or alternating with
+    m_sgn (the square wave's weapon), scaled by (eps_p, eps_p, eps_xi): the 8 of `MPC_FIXED` both
+    ways, `random_candidates` uniform ones, then `refine` rounds of the cross-entropy method (a
+    Gaussian fitted to the best quarter, `random_candidates` drawn from it) over the whole box."""
+
+    kind = "mpc"
+    alternate: bool = False  # candidates span the whole box
+    horizon: int = 40  # samples rolled out per candidate (2 s: stalling shows over seconds, not samples)
+    random_candidates: int = 8
+    refine: int = 1  # cross-entropy rounds after the first batch
+    substeps: int = 10  # event-detection chords per hold in the rollouts (as `SimConfig`)
+
+    def _first_batch(self, key):
+        rand = jax.random.uniform(key, (self.random_candidates, 3), minval=-1.0, maxval=1.0)
+        fixed = jnp.asarray(MPC_FIXED)
+        u = jnp.concatenate([fixed, fixed, rand])
+        alternate = jnp.concatenate([jnp.ones(len(MPC_FIXED), bool), jnp.zeros(len(MPC_FIXED), bool),
+                                     jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (self.random_candidates,))])
+        return u, alternate
+
+    def sequences(self, k, u, alternate):
+        """(N, H, 3) perturbations of samples k, ..., k + H - 1 for N candidates; sample 0 is clean."""
+        j = jnp.asarray(k) + jnp.arange(self.horizon)
+        sign = jnp.where(alternate[:, None], square_wave_sign(j)[None, :], (j > 0).astype(jnp.float32)[None, :])
+        scale = jnp.stack([self.eps_p, self.eps_p, self.eps_xi]).astype(jnp.float32)
+        return u[:, None, :] * sign[..., None] * scale
+
+    def rollout_scores(self, k, u, alternate, position, heading, controller, logic):
+        """The failure objective of each candidate's closed-loop rollout (N,)."""
+        n = u.shape[0]
+        loop = SampleAndHold(controller, self.layout, self.setpoint, SimConfig(substeps=self.substeps, env=self.env))
+        logic_n = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), logic)
+        carry = loop.carry_at(jnp.broadcast_to(position, (n, 2)), jnp.broadcast_to(heading, (n,)), logic_n,
+                              k * self.env.dt)
+        seq = jnp.moveaxis(self.sequences(k, u, alternate), 1, 0)  # (H, N, 3)
+
+        def step(c, inputs):
+            i, m = inputs
+            c, _ = loop.advance(c, k + i, m[:, :2], m[:, 2])
+            return c, None
+
+        final, _ = jax.lax.scan(step, carry, (jnp.arange(self.horizon), seq))
+        motion = final.motion
+        target = self.setpoint.at((k + self.horizon) * self.env.dt)
+        failed = motion.done & ((motion.outcome == EpisodeOutcome.COLLISION)
+                                | (motion.outcome == EpisodeOutcome.OUT_OF_BOUNDS))
+        reached = motion.done & (motion.outcome == EpisodeOutcome.REACHED)
+        return (10.0 * failed - 10.0 * reached + jnp.linalg.norm(motion.position - target, axis=-1)
+                - 2.0 * jnp.minimum(motion.min_clearance, 1.0))
+
+    def perturbation(self, k, key, position, heading, controller, logic):
+        k_first, k_refine = jax.random.split(key)
+        u, alternate = self._first_batch(k_first)
+        score = self.rollout_scores(k, u, alternate, position, heading, controller, logic)
+        n_elite = max(2, u.shape[0] // 4)
+        for r in range(self.refine):
+            order = jnp.argsort(-score)[:n_elite]
+            elite_u, elite_a = u[order], alternate[order]
+            mean, std = elite_u.mean(axis=0), jnp.maximum(elite_u.std(axis=0), 0.1)
+            k_u, k_a = jax.random.split(jax.random.fold_in(k_refine, r))
+            new_u = jnp.clip(mean + std * jax.random.normal(k_u, (self.random_candidates, 3)), -1.0, 1.0)
+            new_a = jax.random.uniform(k_a, (self.random_candidates,)) < jnp.clip(elite_a.mean(), 0.1, 0.9)
+            new_score = self.rollout_scores(k, new_u, new_a, position, heading, controller, logic)
+            u, alternate = jnp.concatenate([u, new_u]), jnp.concatenate([alternate, new_a])
+            score = jnp.concatenate([score, new_score])
+        best = jnp.argmax(score)
+        first = self.sequences(k, u[best][None], alternate[best][None])[0, 0]
+        return first[:2].astype(jnp.float32), first[2].astype(jnp.float32)
+
+
+for _cls in (ActionAttack, LookaheadAttack, SwitchAttack, RecedingHorizonAttack):
     jax.tree_util.register_dataclass(_cls, data_fields=["eps_p", "eps_xi", "layout", "setpoint"],
                                      meta_fields=["random_candidates", "env", "alternate"]
-                                     + (["horizon"] if _cls is LookaheadAttack else []))
+                                     + (["horizon"] if _cls in (LookaheadAttack, RecedingHorizonAttack) else [])
+                                     + (["refine", "substeps"] if _cls is RecedingHorizonAttack else []))
 
-SEARCH_ATTACKS = {"action": ActionAttack, "lookahead": LookaheadAttack, "switch": SwitchAttack}
+SEARCH_ATTACKS = {"action": ActionAttack, "lookahead": LookaheadAttack, "switch": SwitchAttack,
+                  "mpc": RecedingHorizonAttack}
 
 
 def search_attack(kind: str, eps_p: float, eps_xi: float, layout: Layout, setpoint: SetpointSchedule) -> SearchAttack:
@@ -179,32 +273,4 @@ def search_attack(kind: str, eps_p: float, eps_xi: float, layout: Layout, setpoi
     return SEARCH_ATTACKS[kind](eps_p=eps_p, eps_xi=eps_xi, layout=layout, setpoint=setpoint)
 
 
-ATTACK_KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch", "learned")
-
-
-def parse_attack(spec: str, layout: Layout, setpoint: SetpointSchedule | None = None) -> list[Attack]:
-    """`KIND[:EPS_P,EPS_XI]` (default budget 0.2,0) as the attack settings it stands for: one for
-    most kinds, one `ConstantBias` per corner / edge / face midpoint of the box for `bias`;
-    `learned:NAME_OR_DIR` is a trained adversary (`multihyrl.adversary`) at its own budget."""
-    from ..errors import MultiHyRLError
-    from ..parsing import numbers
-    from .noise import ConstantBias, SquareWave, UniformNoise
-
-    kind, _, budget = spec.partition(":")
-    if kind not in ATTACK_KINDS:
-        raise MultiHyRLError(f"--attack {spec}: expected KIND[:EPS_P,EPS_XI] with KIND one of "
-                             f"{', '.join(ATTACK_KINDS)}")
-    if kind == "learned":
-        from ..adversary import learned_attack
-
-        if not budget:
-            raise MultiHyRLError(f"--attack {spec}: expected learned:NAME_OR_DIR (e.g. learned:adversary-normal)")
-        return [learned_attack(budget, layout, layout.schedule() if setpoint is None else setpoint)]
-    eps_p, eps_xi = numbers(budget, 2, f"--attack {kind}", minimum=0.0) if budget else (0.2, 0.0)
-    if kind == "square":
-        return [SquareWave(eps_p, eps_xi)]
-    if kind == "uniform":
-        return [UniformNoise(eps_p, eps_xi)]
-    if kind == "bias":
-        return [ConstantBias(*o) for o in box_offsets(eps_p, eps_xi) or [(0.0, 0.0, 0.0)]]
-    return [search_attack(kind, eps_p, eps_xi, layout, layout.schedule() if setpoint is None else setpoint)]
+ATTACK_KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch", "mpc", "learned", "replay")

@@ -23,7 +23,8 @@ from .simulate import Episodes, SimConfig, simulate
 
 
 @partial(jax.jit, static_argnames=("cfg",))
-def _simulate_jit(controller, layout, setpoint, starts, attack, keys, cfg):
+def simulate_batch(controller, layout, setpoint, starts, attack, keys, cfg):
+    """`simulate`, jitted (one compile per controller, layout and attack type, shape and `cfg`)."""
     return simulate(controller, layout, setpoint, starts, attack, keys, cfg)
 
 
@@ -54,6 +55,13 @@ class Evaluation:
         """The episodes of setting i (a slice of the batch)."""
         s = slice(i * self.n_starts, (i + 1) * self.n_starts)
         return jax.tree_util.tree_map(lambda x: x[s], self.raw)
+
+    def only_start(self, j: int) -> "Evaluation":
+        """This evaluation restricted to start j (every setting): the same numbers, bit for bit, as
+        the batch computed them (an episode simulated alone can differ in the last float bits)."""
+        rows = np.arange(len(self.attacks)) * self.n_starts + j
+        return dataclasses.replace(self, starts=self.starts[j:j + 1], raw=jax.tree_util.tree_map(lambda x: x[rows],
+                                                                                                  self.raw))
 
     def counts(self, i: int) -> dict[str, int]:
         """Episodes of setting i per outcome label."""
@@ -131,9 +139,15 @@ def evaluate(controller: Controller, layout: Layout, attacks: list[Attack], star
         setpoint if isinstance(setpoint, SetpointSchedule) else np.asarray(setpoint, np.float32))
     starts = np.asarray(starts, np.float32)
     n_s, n_a = len(starts), len(attacks)
-    batched_attack = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_s, axis=0),
-                                            stack([anonymous(a) for a in attacks]))
-    raw = _simulate_jit(anonymous(controller), unnamed(layout), setpoint, jnp.tile(jnp.asarray(starts), (n_a, 1)),
+    stacked = stack([anonymous(a) for a in attacks])
+    if getattr(attacks[0], "per_start", False):  # a sequence per start (`noise.Replay`): (n_a, S, ...) as it is
+        shapes = {x.shape[1] for x in jax.tree_util.tree_leaves(stacked)}
+        if shapes != {n_s}:
+            raise ValueError(f"{attacks[0].label}: its sequences are for {sorted(shapes)} starts, not {n_s}")
+        batched_attack = jax.tree_util.tree_map(lambda x: x.reshape((n_a * n_s,) + x.shape[2:]), stacked)
+    else:
+        batched_attack = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_s, axis=0), stacked)
+    raw = simulate_batch(anonymous(controller), unnamed(layout), setpoint, jnp.tile(jnp.asarray(starts), (n_a, 1)),
                         batched_attack, episode_keys(seed, n_s, n_a), cfg)
     raw = jax.tree_util.tree_map(np.asarray, raw)
     return Evaluation(layout=layout, agent=agent, seed=seed, attacks=list(attacks), starts=starts, raw=raw)

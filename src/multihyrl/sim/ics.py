@@ -105,8 +105,13 @@ def from_file(setpoint, path: str | Path) -> np.ndarray:
         arr = np.asarray(rows, np.float64)
     except (ValueError, TypeError) as exc:
         raise MultiHyRLError(f"initial conditions '{path}' are malformed ({exc})") from None
-    if arr.ndim != 2 or arr.shape[1] not in (2, 3) or len(arr) == 0 or not np.all(np.isfinite(arr)):
+    if arr.ndim != 2 or arr.shape[1] not in (2, 3) or len(arr) == 0:
         raise MultiHyRLError(f"initial conditions '{path}' must be rows of finite [x, y] or [x, y, theta]")
+    if not np.all(np.isfinite(arr)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(arr), axis=1))[0])
+        raise MultiHyRLError(f"initial conditions '{path}': start {row + 1} of {len(arr)} "
+                             f"({', '.join(f'{v:g}' for v in arr[row])}) is not finite (rows of finite [x, y] or "
+                             "[x, y, theta])")
     if arr.shape[1] == 2:
         arr = np.column_stack([arr, towards(setpoint, arr)])
     return arr.astype(np.float32)

@@ -126,7 +126,27 @@ def as_signal(attack: Attack) -> FixedSignal:
     raise TypeError(f"as_signal: {type(attack).__name__} is not a fixed signal (square, uniform, bias)")
 
 
-for _cls, _fields in ((SquareWave, ["eps_p", "eps_xi"]), (UniformNoise, ["eps_p", "eps_xi"]),
+@dataclass(frozen=True)
+class Replay(Attack):
+    """A recorded perturbation sequence: (dp, dtheta) = values[k] at sample k (the last row past
+    the end). `values` is (K, 3) for one episode; built with one sequence per start, (S, K, 3)
+    (`per_start`), `sim.evaluate` gives start s its own row. What `multihyrl falsify` writes and
+    `--attack replay:FILE` plays back (`sim.falsify`)."""
+
+    values: Any = ((0.0, 0.0, 0.0),)
+    per_start = True  # `values` holds one sequence per start (leading axis S), not one for all
+
+    def perturbation(self, k, key, position, heading, controller, logic):
+        values = jnp.asarray(self.values, jnp.float32)
+        v = values[jnp.minimum(jnp.asarray(k), values.shape[0] - 1)]
+        return v[:2], v[2]
+
+    @property
+    def label(self) -> str:
+        return "replay"
+
+
+for _cls, _fields in ((Replay, ["values"]), (SquareWave, ["eps_p", "eps_xi"]), (UniformNoise, ["eps_p", "eps_xi"]),
                       (ConstantBias, ["dx", "dy", "dtheta"]), (FixedSignal, ["square", "uniform", "offset"])):
     jax.tree_util.register_dataclass(_cls, data_fields=_fields, meta_fields=[])
 

@@ -81,6 +81,7 @@ class Trace(NamedTuple):
     action: Array  # (B, K, 2)
     perceived: Array  # (B, K, 2): the perceived position
     logic: Any  # the logic state after each sample, each leaf (B, K, ...)
+    perturbation: Array  # (B, K, 3): the attack's (dp_x, dp_y, dtheta) at each sample
 
 
 class Episodes(NamedTuple):
@@ -156,12 +157,18 @@ class SampleAndHold:
     def start(self, starts, keys) -> tuple[SampleCarry, Array]:
         """The carry at t = 0 (the controller's logic from its share of `keys`) and the (B, 2)
         per-episode keys left for the attacker."""
-        n = starts.shape[0]
         k_ctrl, k_attack = jax.vmap(lambda k: jax.random.split(k, 2))(keys).transpose(1, 0, 2)
         position, heading = starts[:, :2], starts[:, 2]
         logic = self.controller.init(k_ctrl, position, heading, self.layout, self.schedule.at(0.0))
+        return self.carry_at(position, heading, logic, 0.0), k_attack
+
+    def carry_at(self, position, heading, logic, t) -> SampleCarry:
+        """A fresh carry for B episodes in the given true state and logic at time t: nothing has
+        happened yet (no event, no path, no arrival). `start` at t = 0; a receding-horizon attack
+        (`sim.attacks.RecedingHorizonAttack`) from the state of the episode it attacks."""
+        n = position.shape[0]
         radii = jnp.asarray(self.layout.radii, jnp.float32)
-        clear = jnp.min(jnp.linalg.norm(position[:, None] - self.layout.centres_at(0.0), axis=-1) - radii, axis=-1)
+        clear = jnp.min(jnp.linalg.norm(position[:, None] - self.layout.centres_at(t), axis=-1) - radii, axis=-1)
         nw = self.n_windows
         motion = Motion(position=position, heading=heading, done=jnp.zeros(n, bool),
                         outcome=jnp.zeros(n, jnp.int32),
@@ -169,7 +176,7 @@ class SampleAndHold:
                         path_length=jnp.zeros(n, jnp.float32), min_clearance=clear,
                         hit_obstacle=jnp.full(n, -1, jnp.int32), arrival_time=jnp.full((n, nw), jnp.inf, jnp.float32),
                         window_distance=jnp.full((n, nw), jnp.inf, jnp.float32))
-        return SampleCarry(motion, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32)), k_attack
+        return SampleCarry(motion, logic, jnp.zeros(n, jnp.float32), jnp.zeros(n, jnp.int32))
 
     def _hold(self, m: Motion, j, action, t0, target, window):
         """One chord of the held arc; ends the episode at the first event on it."""
@@ -213,7 +220,7 @@ class SampleAndHold:
     def advance(self, c: SampleCarry, k, dp, dth):
         """Sample k: the controller sees the pose perturbed by (dp (B, 2), dth (B,)), its input is
         held over [t_k, t_k + dt]. Returns the next carry and the sample's record
-        (position, heading, action, perceived position, logic) after the hold."""
+        (position, heading, action, perceived position, logic, perturbation) after the hold."""
         cfg, env = self.cfg, self.cfg.env
         m = c.motion
         t = k * env.dt
@@ -232,7 +239,7 @@ class SampleAndHold:
         in_window = (jnp.arange(self.n_windows) == window)[None, :] & ~done[:, None]
         distance = jnp.linalg.norm(m.position - target, axis=-1)[:, None]
         m = m._replace(window_distance=jnp.where(in_window, distance, m.window_distance))
-        record = (m.position, m.heading, action, p_seen, logic)
+        record = (m.position, m.heading, action, p_seen, logic, jnp.concatenate([dp, dth[:, None]], axis=-1))
         return SampleCarry(m, logic, last_sign, c.turn_sign_changes + flip), record
 
     def outcome(self, m: Motion):
@@ -250,12 +257,12 @@ class SampleAndHold:
         outcome, final_distance = self.outcome(m)
         trace = None
         if self.cfg.record_trajectory:
-            positions, headings, actions, perceived, logics = records
+            positions, headings, actions, perceived, logics, perturbations = records
             batch_first = lambda x: jnp.moveaxis(x, 0, 1)  # noqa: E731
             trace = Trace(position=jnp.concatenate([starts[:, None, :2], batch_first(positions)], axis=1),
                           heading=jnp.concatenate([starts[:, None, 2], batch_first(headings)], axis=1),
                           action=batch_first(actions), perceived=batch_first(perceived),
-                          logic=jax.tree_util.tree_map(batch_first, logics))
+                          logic=jax.tree_util.tree_map(batch_first, logics), perturbation=batch_first(perturbations))
         return Episodes(outcome=outcome, time=m.end_time, final_position=m.position, final_heading=m.heading,
                         final_distance=final_distance, path_length=m.path_length, min_clearance=m.min_clearance,
                         u_r_sign_changes=final.turn_sign_changes, start=starts, hit_obstacle=m.hit_obstacle,
