@@ -50,12 +50,14 @@ def _free_compiled_code():
     jax.clear_caches()
 
 
-LONGEST_MODULES = ("test_reproduce.py", "test_attacks.py", "test_policies.py", "test_study_run.py", "test_ppo.py",
-                   "test_cli_pipeline.py", "test_stop_resume.py", "test_supervisor.py", "test_appendix_c.py")
-"""Modules scheduled first, longest first (`pytest --durations`, 2026-12-20: 313, 150, 137, 89, 87, 60, 53, 45 s):
-`--dist loadfile --no-loadscope-reorder` (pyproject.toml) hands modules to the two workers in collection order, and a
-long one started last would run alone at the end while the other worker idles. Without `--no-loadscope-reorder`
-(pytest-xdist >= 3.8) xdist sorts the modules by their number of tests instead and this order has no effect."""
+LONGEST_MODULES = ("test_reproduce.py", "test_attacks.py", "test_falsify.py", "test_policies.py", "test_ppo.py",
+                   "test_cli_pipeline.py", "test_appendix_c.py", "test_supervisor.py", "test_gym_cli.py",
+                   "test_multi_seed.py", "test_stop_resume.py", "test_sb3.py")
+"""Modules scheduled first, longest first (`pytest --durations`, 2026-12-22, the sum of each module's items: about
+520 with the seed study, 200, 145, 135, 110, 100, 65, 60, 55, 55, 50, 45 s): `--dist loadfile --no-loadscope-reorder`
+(pyproject.toml) hands modules to the two workers in collection order, and a long one started last would run alone at
+the end while the other worker idles. Without `--no-loadscope-reorder` (pytest-xdist >= 3.8) xdist sorts the modules
+by their number of tests instead and this order has no effect."""
 
 
 def pytest_collection_modifyitems(items):
