@@ -138,14 +138,6 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
     (["evaluate", "--layout", "paper-4", "--agent", "hybrid:e_p_cap=-1"], "e_p_cap must be >= 0"),
     (["train", "adversary", "--out", "x", "--set", "n_minibatches=7"], "does not divide the rollout"),
     (["train", "adversary", "--out", "x", "--eps-p", "0"], "one > 0"),
-    (["experiment", "fig8", "--attack", "square"], "--attack to robustness, fig3, fig6 and fig9"),
-    (["experiment", "fig6", "--ics", "circle:7:4"], "--ics to robustness and random_layouts"),
-    (["experiment", "fig3", "--first-seed", "6001"], "apply to random_layouts only"),
-    (["experiment", "ctf", "--horizon", "20"], "--horizon applies to random_layouts only"),
-    (["experiment", "ctf", "--agent", "hybrid"], "--agent: not for ctf (its players are --red and --blue;"),
-    (["experiment", "ctf", "--runs", "3", "--attack", "square"], "--runs, --attack: not for ctf"),
-    (["experiment", "ctf", "--quick", "--layout", "paper-8"], "--layout, --quick: not for ctf"),
-    (["experiment", "ctf", "--eps-p", "0.1", "--first-seed", "3"], "--eps-p, --first-seed: not for ctf"),
     (["animate", "--layout", "paper-4", "--start", "-6,1", "--noise", "0.1,0", "--attack", "square",
       "--out", "x.gif"], "not both"),
     (["select", "--pi0", "pi0", "--pi1", "pi1", "--layout", "paper-4", "--noise", "0,0", "--attack", "square"],
@@ -153,6 +145,36 @@ def test_a_generated_grid_skips_starts_in_obstacles_and_says_how_many():
 ])
 def test_bad_numbers_and_places_get_one_line(capsys, argv, expected):
     assert expected in one_error(capsys, *argv)
+
+
+@pytest.mark.parametrize("argv, refused", [
+    (["experiment", "fig8", "--attack", "square"], "--attack square"),
+    (["experiment", "fig6", "--ics", "circle:7:4"], "--ics circle:7:4"),
+    (["experiment", "fig3", "--first-seed", "6001"], "--first-seed 6001"),
+    (["experiment", "ctf", "--horizon", "20"], "--horizon 20"),
+    (["experiment", "ctf", "--agent", "hybrid"], "--agent hybrid"),
+    (["experiment", "ctf", "--runs", "3", "--attack", "square"], "--runs 3 --attack square"),
+    (["experiment", "random_layouts", "--quick", "--layout", "paper-8"], "--quick --layout paper-8"),
+])
+def test_an_experiment_takes_its_own_options_only(capsys, argv, refused):
+    """Each `experiment NAME` has its own parser: another experiment's option is a usage error naming the
+    command, whose usage lists what it does take."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"multihyrl {' '.join(argv[:2])}: error: unrecognized arguments: {refused}" in err
+    assert err.startswith(f"usage: multihyrl {' '.join(argv[:2])} ")
+
+
+def test_each_experiments_help_shows_its_own_options(capsys):
+    with pytest.raises(SystemExit):
+        main(["experiment", "fig8", "--help"])
+    text = capsys.readouterr().out
+    assert "--runs" in text and "--agent" in text and "--games" not in text and "--eps-p" not in text
+    with pytest.raises(SystemExit):
+        main(["experiment", "ctf", "--help"])
+    text = capsys.readouterr().out
+    assert "--red" in text and "--games" in text and "--agent" not in text and "--runs" not in text
 
 
 @pytest.mark.parametrize("argv", [

@@ -11,7 +11,8 @@ from multihyrl import layouts
 from multihyrl.errors import CheckpointError
 from multihyrl.files import seal
 from multihyrl.learning import Policy, PPOConfig, Task, gae, init_params, load_agent, make_train, save_agent
-from multihyrl.learning.ppo import clipped_surrogate, normalize
+from multihyrl.learning.losses import clipped_surrogate
+from multihyrl.learning.ppo import normalize
 
 
 def test_gae_by_hand():

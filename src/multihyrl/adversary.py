@@ -48,7 +48,8 @@ from .errors import MultiHyRLError
 from .figures import pyplot, save_figure
 from .layouts import Layout, SetpointSchedule, random_layout
 from .learning.checkpoint import load_model, save_model
-from .learning.networks import gaussian_entropy, gaussian_log_prob
+from .learning.losses import ppo_objective
+from .learning.networks import gaussian_log_prob
 from .learning.ppo import gae, make_optimizer
 from .parsing import hyperparameter as _hp
 from .sim.simulate import SampleAndHold, SimConfig
@@ -333,16 +334,8 @@ def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL
         adv = batch["advantage"]
         mu = wmean(adv)
         adv = (adv - mu) / (jnp.sqrt(wmean((adv - mu) ** 2)) + 1e-8)
-        log_ratio = gaussian_log_prob(mean, log_std, batch["action"]) - batch["log_prob"]
-        ratio = jnp.exp(log_ratio)
-        surrogate = jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_range, 1 + cfg.clip_range) * adv)
-        policy_loss = -wmean(surrogate)
-        value_loss = wmean((batch["return"] - value) ** 2)
-        entropy = gaussian_entropy(log_std)
-        total = policy_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
-        return total, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
-                       "approx_kl": wmean((ratio - 1) - log_ratio),
-                       "clip_fraction": wmean(jnp.abs(ratio - 1) > cfg.clip_range)}
+        return ppo_objective(gaussian_log_prob(mean, log_std, batch["action"]), log_std, value, batch, adv,
+                             clip_range=cfg.clip_range, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef, mean=wmean)
 
     def update(runner: AdversaryRunner):
         key, k_pick, k_roll, k_epochs = jax.random.split(runner.key, 4)

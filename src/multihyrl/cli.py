@@ -494,14 +494,6 @@ def cmd_animate(args) -> None:
 def cmd_ctf(args) -> None:
     from .ctf import DEFAULT_NOISE, run_tournament
 
-    used = [flag for flag, value in (("--agent", args.agent), ("--runs", args.runs), ("--attack", args.attack),
-                                     ("--eps-p", args.eps_p), ("--eps-xi", args.eps_xi), ("--layout", args.layout),
-                                     ("--ics", args.ics), ("--n-layouts", args.n_layouts),
-                                     ("--first-seed", args.first_seed)) if value is not None]
-    used += ["--quick"] if args.quick else []
-    if used:
-        raise MultiHyRLError(f"{', '.join(used)}: not for ctf (its players are --red and --blue; its options "
-                             "--games, --seconds, --noise, --swap-bases, --noise-phase, --seed, --out)")
     result = run_tournament(args.out, games=args.games, seconds=args.seconds, noise=_noise(args, DEFAULT_NOISE),
                             seed=args.seed, swap_bases=args.swap_bases, red=args.red, blue=args.blue,
                             noise_phase=args.noise_phase, progress=not args.no_progress)
@@ -510,36 +502,22 @@ def cmd_ctf(args) -> None:
           f"{result['table']}, {result['json']}")
 
 
-CTF_DEFAULTS = {"games": 200, "seconds": 250.0, "noise": None, "swap_bases": False, "red": "normal",
-                "blue": "hybrid", "noise_phase": "fixed"}
-CTF_ONLY = tuple(CTF_DEFAULTS)
-
-
 def cmd_experiment(args) -> None:
+    """`experiment NAME`: each experiment's parser holds its own options only (`add_experiment_options`)."""
     from . import experiments
-
-    if args.horizon is not None and args.name != "random_layouts":
-        raise MultiHyRLError("--horizon applies to random_layouts only")
-    if args.name == "ctf":
-        return cmd_ctf(args)
-    used = [f"--{k.replace('_', '-')}" for k in CTF_ONLY if getattr(args, k) != CTF_DEFAULTS[k]]
-    if used:
-        raise MultiHyRLError(f"{', '.join(used)} apply to ctf only")
 
     run = experiments.EXPERIMENTS[args.name]
     extra = {}
-    if args.runs is not None:
-        if args.name != "fig8":
-            raise MultiHyRLError("--runs applies to fig8 only")
+    if args.name == "fig8" and args.runs is not None:
         extra["runs"] = args.runs
-    robustness_options = {"attacks": args.attack, "eps_p": args.eps_p, "eps_xi": args.eps_xi, "layouts": args.layout,
-                          "ics": args.ics}
     if args.name == "robustness":
         from .robustness import check_attack
 
         for kind in args.attack or ():
             check_attack(kind)
-        extra.update({k: v if k == "ics" else tuple(v) for k, v in robustness_options.items() if v}, quick=args.quick)
+        options = {"attacks": args.attack, "eps_p": args.eps_p, "eps_xi": args.eps_xi, "layouts": args.layout,
+                   "ics": args.ics}
+        extra.update({k: v if k == "ics" else tuple(v) for k, v in options.items() if v}, quick=args.quick)
     elif args.name in ("fig3", "fig6", "fig9") and args.attack:
         from .agents import parse_attack
         from .layouts import load as load_layout
@@ -554,13 +532,6 @@ def cmd_experiment(args) -> None:
             from .config import EVAL
 
             extra["env"] = EVAL.replace(horizon=samples_of(args.horizon))
-    elif args.n_layouts is not None or args.first_seed is not None:
-        raise MultiHyRLError("--n-layouts and --first-seed apply to random_layouts only")
-    if args.name != "robustness" and (args.eps_p or args.eps_xi or args.layout or args.quick
-                                      or (args.ics and args.name != "random_layouts")
-                                      or (args.attack and args.name not in ("fig3", "fig6", "fig9"))):
-        raise MultiHyRLError("--eps-p, --eps-xi, --layout and --quick apply to robustness only, --ics to "
-                             "robustness and random_layouts, --attack to robustness, fig3, fig6 and fig9")
     result = run(args.out, agents=tuple(args.agent or run.default_agents), seed=args.seed,
                  progress=not args.no_progress, **extra)
     print(Path(result["table"]).read_text())
@@ -697,6 +668,20 @@ def cmd_sets_show(args) -> None:
     print(f"wrote {plot_sets(load(args.sets), layout, _setpoint(args, layout), args.out)}")
 
 
+def cmd_results(args) -> int:
+    from .results_page import check_pages, write_pages
+
+    differences = (check_pages if args.check else write_pages)(args.pages or None, args.root)
+    for d in differences:
+        print(d, file=sys.stderr if args.check else sys.stdout)
+    if args.check:
+        print(f"{len(differences)} table(s) differ from their raw files" if differences
+              else "every generated table agrees with its raw file")
+        return 1 if differences else 0
+    print(f"rewrote {len(differences)} table(s)" if differences else "every generated table was up to date")
+    return 0
+
+
 def cmd_reproduce(args) -> None:
     from .reproduce import load_config, reproduce
 
@@ -737,6 +722,43 @@ def cmd_reproduce(args) -> None:
 
 
 # --------------------------------------------------------------------------------- parser
+EXPERIMENT_HELP = {
+    "fig3": "Fig. 3: the normal agent on paper-4 without noise and with eps_p = 0.2",
+    "fig6": "Fig. 6: paper-8 and paper-10 under the four noise settings of Sec. 5",
+    "fig8": "App. C.1 / Fig. 8: moving obstacles with a switching set point",
+    "fig9": "App. C.2 / Fig. 9: radii 0.4-0.9 with the sets of the canonical radius",
+    "random_layouts": "fresh random (O1)-(O3) layouts under the four noise settings",
+    "robustness": "beyond the paper: agents x adaptive attacks x budgets x layouts",
+    "ctf": "App. C.3 / Fig. 10: capture the flag, --red against --blue",
+}
+"""One line of `experiment --help` per experiment."""
+
+
+def add_experiment_options(p: argparse.ArgumentParser, name: str) -> None:
+    """The options of `experiment NAME` beyond --agent, --seed, --out and --no-progress: each experiment's own."""
+    if name in ("fig3", "fig6", "fig9"):
+        p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
+                       help="attacks replacing the square-wave settings (repeatable; see evaluate)")
+    if name == "fig8":
+        p.add_argument("--runs", type=POSITIVE_INT, help="random starts per agent and noise setting (default 200)")
+    if name == "robustness":
+        p.add_argument("--attack", action="append", metavar="KIND",
+                       help="attack kinds to run, KIND alone (budgets: --eps-p / --eps-xi; default: all)")
+        p.add_argument("--eps-p", action="append", type=NONNEGATIVE, help="eps_p budgets at eps_xi = 0")
+        p.add_argument("--eps-xi", action="append", type=NONNEGATIVE, help="eps_xi budgets at eps_p = 0")
+        p.add_argument("--layout", action="append", metavar="NAME|FILE",
+                       help="layouts ('holdout': the shipped random ones)")
+        p.add_argument("--quick", action="store_true", help="one layout, three budgets, 20 starts")
+        p.add_argument("--ics", help="starts (default paper: the paper's 100)")
+    if name == "random_layouts":
+        p.add_argument("--ics", help="starts on every layout (default circle:7:40)")
+        p.add_argument("--n-layouts", type=POSITIVE_INT, help="how many layouts (default 33)")
+        p.add_argument("--first-seed", type=int, help="the first layout seed (default 7001)")
+        p.add_argument("--horizon", type=POSITIVE, metavar="SECONDS",
+                       help="episode length in seconds (default 10, the paper's; 20 gives starts facing away time "
+                            "to turn round)")
+
+
 def _options() -> dict[str, argparse.ArgumentParser]:
     """Options shared by several commands, each declared once (argparse parent parsers)."""
 
@@ -801,6 +823,16 @@ def _seed_arguments(p) -> None:
                    help="train --seeds (default: --seed) in one jitted program, jax.vmap over the seeds, for "
                         "accelerators; seed S's agent and curve go to DIR/seed-S/, one checkpoint holds them all. "
                         "On a CPU separate processes are faster (docs/METHOD.md §5)")
+
+
+def name_each_command(parser: argparse.ArgumentParser) -> None:
+    """Give every command's own parser as the `command_parser` default of its arguments, so that an option it does
+    not take is refused with that command's usage (`experiment ctf --agent X`), not the top-level one."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub.set_defaults(command_parser=sub)
+                name_each_command(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -918,6 +950,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "provenance and the run's agents and sets to DEST (how docs/reproduce/ is made)")
     p.set_defaults(func=cmd_reproduce)
 
+    p = sub.add_parser("results", help="write the results pages' generated tables from the committed raw results "
+                       "(`--check`: exit 1 naming the first difference)",
+                       description="Every table between '<!-- results: SOURCE KIND [fields=A,B] -->' and "
+                       "'<!-- /results -->' on the pages is rewritten from its JSON file (docs/CLI.md).")
+    p.add_argument("pages", nargs="*", help="Markdown pages, from --root (default: README.md docs/RESULTS.md)")
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 when a table differs from its file")
+    p.add_argument("--root", default=".", help="the repository's root, which the pages and sources are relative to")
+    p.set_defaults(func=cmd_results)
+
     check = sub.add_parser("check", help="sanity checks of trained agents")
     csub = check.add_subparsers(dest="check_command", required=True, metavar="AGENT")
     p = csub.add_parser("normal", help="canonical setting, no noise: fraction reaching p*, touching the obstacle",
@@ -985,43 +1026,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4")
     p.set_defaults(func=cmd_animate)
 
-    p = sub.add_parser("experiment", help="reproduce a paper figure with tables", parents=[o["seed"], o["progress"]])
-    p.add_argument("name", choices=sorted([*EXPERIMENTS, "ctf"]))
-    p.add_argument("--agent", action="append",
-                   help="agent(s) to run (repeatable; default: " + "; ".join(
-                       f"{name} {' and '.join(fn.default_agents) or 'RobustnessConfig.agents (docs/CLI.md)'}"
-                       for name, fn in sorted(EXPERIMENTS.items())) + "; ctf takes --red / --blue)")
-    p.add_argument("--runs", type=POSITIVE_INT, help="fig8: random starts per agent and noise setting (default 200)")
-    p.add_argument("--attack", action="append", metavar="KIND[:EPS_P,EPS_XI]",
-                   help="robustness: attack kinds to run, KIND alone (its budgets are --eps-p / --eps-xi; "
-                        "default: all); fig3 / fig6 / fig9: attacks replacing the square-wave settings, "
-                        "KIND[:EPS_P,EPS_XI] (repeatable; see evaluate)")
-    p.add_argument("--eps-p", action="append", type=NONNEGATIVE, help="robustness: eps_p budgets at eps_xi = 0")
-    p.add_argument("--eps-xi", action="append", type=NONNEGATIVE, help="robustness: eps_xi budgets at eps_p = 0")
-    p.add_argument("--layout", action="append", metavar="NAME|FILE", help="robustness: layouts ('holdout': the "
-                                                                          "shipped random ones)")
-    p.add_argument("--quick", action="store_true", help="robustness: one layout, three budgets, 20 starts")
-    p.add_argument("--ics", help="robustness: starts (default paper: the paper's 100); random_layouts: starts "
-                                 "on every layout (default circle:7:40)")
-    p.add_argument("--n-layouts", type=POSITIVE_INT, help="random_layouts: how many layouts (default 33)")
-    p.add_argument("--first-seed", type=int, help="random_layouts: the first layout seed (default 7001)")
-    p.add_argument("--horizon", type=POSITIVE, metavar="SECONDS",
-                   help="random_layouts: episode length in seconds (default 10, the paper's; 20 gives starts "
-                        "facing away time to turn round)")
-    p.add_argument("--games", type=POSITIVE_INT, default=CTF_DEFAULTS["games"],
-                   help="ctf: games per noise setting (default 200)")
-    p.add_argument("--seconds", type=POSITIVE, default=CTF_DEFAULTS["seconds"],
-                   help="ctf: seconds per game (default 250 = 5,000 samples)")
+    experiment = sub.add_parser("experiment", help="reproduce a paper figure with tables (`experiment NAME --help`: "
+                                "that experiment's options)")
+    esub = experiment.add_subparsers(dest="name", required=True, metavar="NAME")
+    for name in sorted(EXPERIMENTS):
+        p = esub.add_parser(name, help=EXPERIMENT_HELP[name], parents=[o["seed"], o["progress"]])
+        p.add_argument("--agent", action="append",
+                       help="agent(s) to run (repeatable; default: " + (" and ".join(EXPERIMENTS[name].default_agents)
+                                                                       or "RobustnessConfig.agents, docs/CLI.md") + ")")
+        add_experiment_options(p, name)
+        p.add_argument("--out", default="out", metavar="DIR", help="default out")
+        p.set_defaults(func=cmd_experiment)
+    p = esub.add_parser("ctf", help=EXPERIMENT_HELP["ctf"], parents=[o["seed"], o["progress"]])
+    p.add_argument("--games", type=POSITIVE_INT, default=200, help="games per noise setting (default 200)")
+    p.add_argument("--seconds", type=POSITIVE, default=250.0, help="seconds per game (default 250 = 5,000 samples)")
     p.add_argument("--noise", action="append", metavar="EPS_P,EPS_XI",
-                   help="ctf: square-wave noise of eq. 15 (repeatable; default 0.2,0 then the paper's other three)")
-    p.add_argument("--swap-bases", action="store_true", help="ctf: play half of the games with the bases exchanged")
-    p.add_argument("--red", default=CTF_DEFAULTS["red"], metavar="AGENT", help="ctf: the red player (default normal)")
-    p.add_argument("--blue", default=CTF_DEFAULTS["blue"], metavar="AGENT",
-                   help="ctf: the blue player (default hybrid)")
-    p.add_argument("--noise-phase", choices=["fixed", "random"], default=CTF_DEFAULTS["noise_phase"],
-                   help="ctf: square-wave phase, the same in every game or a coin flip per game (default fixed)")
+                   help="square-wave noise of eq. 15 (repeatable; default 0.2,0 then the paper's other three)")
+    p.add_argument("--swap-bases", action="store_true", help="play half of the games with the bases exchanged")
+    p.add_argument("--red", default="normal", metavar="AGENT", help="the red player (default normal)")
+    p.add_argument("--blue", default="hybrid", metavar="AGENT", help="the blue player (default hybrid)")
+    p.add_argument("--noise-phase", choices=["fixed", "random"], default="fixed",
+                   help="square-wave phase, the same in every game or a coin flip per game (default fixed)")
     p.add_argument("--out", default="out", metavar="DIR", help="default out")
-    p.set_defaults(func=cmd_experiment)
+    p.set_defaults(func=cmd_ctf)
 
     p = sub.add_parser("select", help="choose (pi_0, pi_1) among candidates on validation layouts",
                        parents=[o["noise"], o["seed"], o["progress"]])
@@ -1120,6 +1147,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", default="paper-10", help="default paper-10")
     p.add_argument("--batch", type=POSITIVE_INT, default=1_000_000, help="queries per timed call (default 1,000,000)")
     p.set_defaults(func=cmd_bench_sets)
+    name_each_command(parser)
     return parser
 
 
@@ -1185,13 +1213,15 @@ def check_agent_options(args) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv), parser))
+    args, unknown = parser.parse_known_args(join_negative_values(sys.argv[1:] if argv is None else list(argv), parser))
+    if unknown:  # exit 2 with the usage of the command that was given them
+        getattr(args, "command_parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
     _enable_compilation_cache()
     warnings.showwarning = _show_warning
     try:
         check_outputs(args)
         check_agent_options(args)
-        args.func(args)
+        code = args.func(args)  # None, or an exit status of its own (`results --check`: 1 when a page differs)
     except TrainingInterrupted as exc:  # a requested stop, not an error: 128 + the signal, like a shell
         print(f"multihyrl: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -1201,7 +1231,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("multihyrl: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

@@ -31,7 +31,8 @@ from .. import env as E
 from .. import layouts
 from ..config import PAPER, EnvConfig, config_from_dict
 from ..parsing import hyperparameter as _hp
-from .networks import NetworkConfig, Params, actor_critic_batch_last, gaussian_entropy, gaussian_log_prob, init_params
+from .losses import ppo_objective
+from .networks import NetworkConfig, Params, actor_critic_batch_last, gaussian_log_prob, init_params
 
 
 @dataclass(frozen=True)
@@ -189,25 +190,12 @@ def normalize(advantage):
     return (advantage - advantage.mean()) / (advantage.std(ddof=1) + 1e-8)
 
 
-def clipped_surrogate(ratio, advantage, clip_range: float):
-    """L^CLIP of eqs. 20 and 23, as a loss to minimise: -mean(min(r A, clip(r, 1-eps, 1+eps) A))."""
-    return -jnp.mean(jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip_range, 1 + clip_range) * advantage))
-
-
 def ppo_loss(params: Params, batch, image_t, vector, cfg: PPOConfig):
-    """Clipped surrogate + vf_coef * value MSE (eq. 17) - ent_coef * entropy (SB3's PPO loss)."""
+    """The PPO objective (`losses.ppo_objective`, SB3's PPO loss) of the actor-critic on one minibatch."""
     mean, log_std, value = actor_critic_batch_last(params, image_t, vector, cfg.network)
-    log_ratio = gaussian_log_prob(mean, log_std, batch["action"]) - batch["log_prob"]
-    ratio = jnp.exp(log_ratio)
     advantage = normalize(batch["advantage"]) if cfg.normalize_advantage else batch["advantage"]
-    policy_loss = clipped_surrogate(ratio, advantage, cfg.clip_range)
-    value_loss = jnp.mean((batch["return"] - value) ** 2)
-    entropy = gaussian_entropy(log_std)
-    loss = policy_loss + cfg.vf_coef * value_loss - cfg.ent_coef * entropy
-    stats = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
-             "approx_kl": jnp.mean((ratio - 1) - log_ratio),
-             "clip_fraction": jnp.mean(jnp.abs(ratio - 1) > cfg.clip_range)}
-    return loss, stats
+    return ppo_objective(gaussian_log_prob(mean, log_std, batch["action"]), log_std, value, batch, advantage,
+                         clip_range=cfg.clip_range, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef)
 
 
 def make_optimizer(cfg: PPOConfig):

@@ -1,0 +1,174 @@
+"""`multihyrl results`: the tables of the results pages, written from the committed raw results.
+
+A Markdown page marks each generated table with two comments:
+
+    <!-- results: docs/results/fig6/fig6.json summary fields=agent,layout,eps_p,eps_xi,success_rate -->
+    | agent | layout | ... |
+    <!-- /results -->
+
+The opening comment names the JSON file (a path from the repository's root), the kind of table (`KINDS`) and,
+optionally, the columns in order. `write_pages` replaces what stands between the two comments by the table as
+the file gives it; `check_pages` compares instead and reports the first line that differs, so that a number on
+a page can never drift from its raw file. Prose around the tables is hand-written and left alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+from .errors import MultiHyRLError
+from .report import failure_rows, markdown_table, table_fields
+
+PAGES = ("README.md", "docs/RESULTS.md")
+"""The pages `multihyrl results` writes by default, from the repository's root."""
+
+OPEN = re.compile(r"^<!-- results: (?P<spec>.*?) -->$")
+CLOSE = "<!-- /results -->"
+
+
+@dataclasses.dataclass(frozen=True)
+class TableSpec:
+    """One generated table: its raw file, its kind (`KINDS`) and its columns (None: every column, in the order
+    the rows first give them)."""
+
+    source: str
+    kind: str
+    fields: tuple[str, ...] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Difference:
+    """The first line where a page differs from what `multihyrl results` would write."""
+
+    page: str
+    line: int  # 1-based
+    spec: TableSpec
+    expected: str
+    found: str
+
+    def __str__(self) -> str:
+        return (f"{self.page}:{self.line}: the table from {self.spec.source} ({self.spec.kind}) differs; it would "
+                f"write {self.expected!r}, the page has {self.found!r}")
+
+
+def summary_rows(doc: Mapping) -> list[dict]:
+    """An experiment's `summary`: one row per agent, layout and noise setting (`sim.evaluate`)."""
+    return list(doc["summary"])
+
+
+def failure_total_rows(doc: Mapping) -> list[dict]:
+    """The `summary` summed per agent and layout: episodes, failures, collisions, failures without noise
+    (`report.failure_rows`)."""
+    return failure_rows(doc["summary"])
+
+
+KINDS: dict[str, Callable[[Mapping], list[dict]]] = {"summary": summary_rows, "failures": failure_total_rows}
+"""The kinds of generated table, each from a raw results file to its rows."""
+
+
+def parse_spec(text: str, where: str) -> TableSpec:
+    """`SOURCE KIND [fields=A,B,...]` of an opening comment; `where` names it in errors."""
+    words = text.split()
+    if len(words) not in (2, 3) or (len(words) == 3 and not words[2].startswith("fields=")):
+        raise MultiHyRLError(f"{where}: a results marker reads 'SOURCE KIND [fields=A,B,...]', got {text!r}")
+    if words[1] not in KINDS:
+        raise MultiHyRLError(f"{where}: unknown table kind {words[1]!r}; kinds: {', '.join(KINDS)}")
+    fields = tuple(words[2].removeprefix("fields=").split(",")) if len(words) == 3 else None
+    return TableSpec(source=words[0], kind=words[1], fields=fields)
+
+
+def table(spec: TableSpec, root: Path, where: str) -> str:
+    """The Markdown table that `spec` asks for, from its file under `root`."""
+    path = root / spec.source
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise MultiHyRLError(f"{where}: the results file {spec.source} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise MultiHyRLError(f"{where}: {spec.source} is not JSON ({exc})") from None
+    try:
+        rows = KINDS[spec.kind](doc)
+    except (KeyError, TypeError):
+        raise MultiHyRLError(f"{where}: {spec.source} has no rows for a {spec.kind!r} table") from None
+    if spec.fields is not None:
+        unknown = [f for f in spec.fields if f not in table_fields(rows)]
+        if unknown:
+            raise MultiHyRLError(f"{where}: {spec.source} has no column {unknown[0]!r}; it has "
+                                 f"{', '.join(table_fields(rows))}")
+    return markdown_table(rows, spec.fields)
+
+
+@dataclasses.dataclass(frozen=True)
+class Region:
+    """A marked table of a page: its spec, the lines between the two comments (0-based, end excluded)."""
+
+    spec: TableSpec
+    start: int
+    end: int
+
+
+def regions(lines: Sequence[str], page: str) -> list[Region]:
+    """Every marked table of a page, in order; an opening comment without its close is refused."""
+    found, i = [], 0
+    while i < len(lines):
+        match = OPEN.match(lines[i])
+        if match is None:
+            i += 1
+            continue
+        where = f"{page}:{i + 1}"
+        spec = parse_spec(match["spec"], where)
+        end = next((j for j in range(i + 1, len(lines)) if lines[j] == CLOSE), None)
+        if end is None or any(OPEN.match(line) for line in lines[i + 1:end]):
+            raise MultiHyRLError(f"{where}: a results marker without its closing '{CLOSE}'")
+        found.append(Region(spec, i + 1, end))
+        i = end + 1
+    return found
+
+
+def render_page(text: str, page: str, root: Path) -> tuple[str, list[Difference]]:
+    """The page with every marked table rewritten from its file, and the first difference of each table."""
+    lines = text.split("\n")
+    out, last, differences = [], 0, []
+    for region in regions(lines, page):
+        new = table(region.spec, root, f"{page}:{region.start}").split("\n")
+        old = lines[region.start:region.end]
+        if new != old:
+            k = next((k for k, (a, b) in enumerate(zip(new, old, strict=False)) if a != b), min(len(new), len(old)))
+            differences.append(Difference(page, region.start + k + 1, region.spec,
+                                          new[k] if k < len(new) else "", old[k] if k < len(old) else ""))
+        out += lines[last:region.start] + new
+        last = region.end
+    out += lines[last:]
+    return "\n".join(out), differences
+
+
+def _pages(pages: Sequence[str | Path] | None, root: Path) -> list[Path]:
+    paths = [Path(p) for p in (pages or PAGES)]
+    missing = [p for p in paths if not (root / p).is_file()]
+    if missing:
+        raise MultiHyRLError(f"no page {missing[0]} under {root} (run from the repository's root, or pass --root)")
+    return paths
+
+
+def check_pages(pages: Sequence[str | Path] | None = None, root: str | Path = ".") -> list[Difference]:
+    """The first difference of every marked table whose page differs from its raw file (empty: all agree)."""
+    root = Path(root)
+    differences = []
+    for page in _pages(pages, root):
+        differences += render_page((root / page).read_text(), str(page), root)[1]
+    return differences
+
+
+def write_pages(pages: Sequence[str | Path] | None = None, root: str | Path = ".") -> list[Difference]:
+    """Rewrite every marked table from its raw file; returns what differed before (each page is checked whole
+    before any is written, so a bad marker leaves every page as it was)."""
+    root = Path(root)
+    rendered = [(page, *render_page((root / page).read_text(), str(page), root)) for page in _pages(pages, root)]
+    for page, text, differences in rendered:
+        if differences:
+            (root / page).write_text(text)
+    return [d for _, _, differences in rendered for d in differences]

@@ -1,0 +1,76 @@
+"""`multihyrl results` (`multihyrl.results_page`): the results pages' generated tables, written from and checked
+against the committed raw results."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from multihyrl.cli import main
+from multihyrl.results_page import check_pages
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SUMMARY = {"summary": [
+    {"agent": "normal", "layout": "paper-8", "eps_p": 0.0, "eps_xi": 0.0, "reached": 9, "settled": 0, "stuck": 1,
+     "collision": 0, "out_of_bounds": 0},
+    {"agent": "normal", "layout": "paper-8", "eps_p": 0.2, "eps_xi": 0.0, "reached": 2, "settled": 3, "stuck": 4,
+     "collision": 1, "out_of_bounds": 0}]}
+
+
+def _page(tmp_path, marker="<!-- results: raw/x.json summary fields=agent,eps_p,stuck -->", body=""):
+    (tmp_path / "raw").mkdir(exist_ok=True)
+    (tmp_path / "raw" / "x.json").write_text(json.dumps(SUMMARY))
+    page = tmp_path / "page.md"
+    page.write_text(f"# Title\n\nProse before.\n\n{marker}\n{body}<!-- /results -->\n\nProse after, 141 failures.\n")
+    return page
+
+
+def test_a_table_that_drifted_from_its_file_is_named_then_rewritten_and_the_prose_is_left_alone(tmp_path, capsys):
+    drifted = "| agent | eps_p | stuck |\n|---|---|---|\n| normal | 0.0 | 1 |\n| normal | 0.2 | 5 |\n"
+    page = _page(tmp_path, body=drifted)
+    args = ["results", "page.md", "--root", str(tmp_path)]
+    assert main([*args, "--check"]) == 1
+    err = capsys.readouterr().err
+    assert "page.md:9:" in err and "'| normal | 0.2 | 4 |'" in err and "'| normal | 0.2 | 5 |'" in err
+    assert "| normal | 0.2 | 5 |" in page.read_text()  # --check writes nothing
+    assert main(args) == 0
+    text = page.read_text()
+    assert "| normal | 0.2 | 4 |" in text and "| normal | 0.2 | 5 |" not in text
+    assert text.startswith("# Title\n\nProse before.\n\n") and text.endswith("Prose after, 141 failures.\n")
+    assert main([*args, "--check"]) == 0
+
+
+def test_the_failures_table_sums_each_agent_and_layout(tmp_path):
+    page = _page(tmp_path, marker="<!-- results: raw/x.json failures -->")
+    assert main(["results", "page.md", "--root", str(tmp_path)]) == 0
+    rows = [line for line in page.read_text().splitlines() if line.startswith("| normal")]
+    assert rows == ["| normal | paper-8 | 20 | 6 | 1 | 1 |"]  # 2 x 10 episodes; 1 + 5 failures, 1 without noise
+
+
+@pytest.mark.parametrize(("marker", "expected"), [
+    ("<!-- results: raw/x.json pivot -->", "unknown table kind 'pivot'; kinds: summary, failures"),
+    ("<!-- results: raw/none.json summary -->", "the results file raw/none.json does not exist"),
+    ("<!-- results: raw/x.json summary fields=agent,speed -->", "has no column 'speed'"),
+    ("<!-- results: raw/x.json -->", "a results marker reads 'SOURCE KIND [fields=A,B,...]'"),
+])
+def test_a_bad_marker_is_refused_naming_its_line_and_nothing_is_written(tmp_path, capsys, marker, expected):
+    page = _page(tmp_path, marker=marker)
+    before = page.read_text()
+    assert main(["results", "page.md", "--root", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "page.md:" in err and expected in err
+    assert page.read_text() == before
+
+
+def test_a_marker_without_its_close_is_refused(tmp_path, capsys):
+    page = tmp_path / "page.md"
+    page.write_text("<!-- results: raw/x.json summary -->\n| a |\n")
+    assert main(["results", "page.md", "--root", str(tmp_path), "--check"]) == 2
+    assert "page.md:1: a results marker without its closing '<!-- /results -->'" in capsys.readouterr().err
+
+
+def test_the_committed_pages_agree_with_their_raw_files():
+    """README.md and docs/RESULTS.md as committed: every generated table is what its JSON file gives."""
+    differences = check_pages(root=ROOT)
+    assert not differences, str(differences[0])
