@@ -499,3 +499,19 @@ def test_an_out_folder_or_file_that_cannot_be_made_is_refused_first(capsys, tmp_
     blocker.write_text("")
     line = one_error(capsys, *[a.format(file=blocker) for a in argv])
     assert "--out" in line or "--plot" in line
+
+
+def test_one_layout_of_a_shipped_group_is_named_group_slash_name_everywhere(capsys):
+    """`holdout/r8-218` is a layout for every command that takes one, and in the lists of `robustness` /
+    `select`; a group's name alone where one layout is wanted names its members."""
+    from multihyrl.agents import expand_layouts
+    from multihyrl.artifacts import ROOT
+
+    assert main(["layout", "validate", "holdout/r8-218"]) == 0
+    assert "OK (8 obstacles" in capsys.readouterr().out
+    assert expand_layouts(["holdout/r8-218", "paper-8"]) == [str(ROOT / "layouts" / "holdout" / "r8-218.json"),
+                                                             "paper-8"]
+    assert "'holdout' is a group of layouts; name one (holdout/r8-218, " in one_error(
+        capsys, "evaluate", "--layout", "holdout")
+    assert "no layout 'r8-999' in the shipped group 'holdout' (r8-218, " in one_error(
+        capsys, "falsify", "--layout", "holdout/r8-999")

@@ -88,11 +88,30 @@ def make_controller(agent: str):
 LAYOUT_GROUPS = ("validation", "holdout")  # shipped random layouts, artifacts/layouts/README.md
 
 
+def shipped_layout(name: str) -> str:
+    """`GROUP/NAME` of a shipped group (`holdout/r8-218`) as its file; any other name as it is. A group's
+    name alone is refused where one layout is wanted, naming its members."""
+    group, _, member = name.partition("/")
+    if group in LAYOUT_GROUPS and member:
+        path = ROOT / "layouts" / group / f"{member}.json"
+        if not path.is_file():
+            members = ", ".join(p.stem for p in sorted((ROOT / "layouts" / group).glob("*.json")))
+            raise MultiHyRLError(f"no layout '{member}' in the shipped group '{group}' ({members})")
+        return str(path)
+    if name in LAYOUT_GROUPS:
+        members = ", ".join(f"{name}/{p.stem}" for p in sorted((ROOT / "layouts" / name).glob("*.json")))
+        raise MultiHyRLError(f"'{name}' is a group of layouts; name one ({members}), or give the group to "
+                             "`experiment robustness --layout` or `select --layout`")
+    return name
+
+
 def expand_layouts(names: list[str]) -> list[str]:
-    """Layout names or files, with `validation` / `holdout` standing for the shipped groups."""
+    """Layout names or files, with `validation` / `holdout` standing for the shipped groups and `GROUP/NAME`
+    for one of their layouts (`shipped_layout`)."""
     out = []
     for name in names:
-        out += [str(p) for p in sorted((ROOT / "layouts" / name).glob("*.json"))] if name in LAYOUT_GROUPS else [name]
+        out += ([str(p) for p in sorted((ROOT / "layouts" / name).glob("*.json"))] if name in LAYOUT_GROUPS
+                else [shipped_layout(name)])
     return out
 
 

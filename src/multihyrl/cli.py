@@ -80,9 +80,11 @@ def print_json(data: dict, path: str | None) -> None:
 
 
 def _load_layout(spec: str):
+    """One layout: a name, a file, or `GROUP/NAME` of a shipped group (`agents.shipped_layout`)."""
     from . import layouts
+    from .agents import shipped_layout
 
-    layout = layouts.load(spec)
+    layout = layouts.load(shipped_layout(spec))
     for v in layouts.check(layout):
         warnings.warn(f"layout '{layout.name}' relaxes {v}", stacklevel=2)
     return layout
@@ -130,8 +132,9 @@ def cmd_layout_list(args) -> None:
 
 def cmd_layout_validate(args) -> None:
     from . import layouts
+    from .agents import shipped_layout
 
-    layout = layouts.load(args.layout, strict=False)
+    layout = layouts.load(shipped_layout(args.layout), strict=False)
     setpoint = _setpoint(args, layout)
     violations = layouts.validate(layout, setpoint)
     if not violations:
