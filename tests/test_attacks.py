@@ -118,6 +118,11 @@ def test_certified_budget_on_paper_8(hybrid):
     assert 0.15 < c["eps_star_q"] < 0.3  # the overlap band is about 0.6 wide in the world
     assert c["eps_star_lambda"] < 0.05  # the relaxed Voronoi cells do not overlap on a bisector
     assert c["eps_star_q"] == pytest.approx(c["gap_q"] / (2 * np.sqrt(2)), abs=1e-3)
+    # obstacles numbered from 1, as in messages and figures: per obstacle and per pair
+    per_obstacle = c["gap_q_per_obstacle"]
+    assert list(per_obstacle) == [str(k) for k in range(1, 9)] and min(per_obstacle.values()) == c["gap_q"]
+    assert all(1 <= k <= 8 for k in c["narrowest_lambda_pair"]) and all(
+        1 <= int(a) < int(b) <= 8 for a, b in (pair.split("-") for pair in c["gap_lambda_per_pair"]))
 
 
 def test_lookahead_attack_is_a_search_attack():

@@ -287,6 +287,9 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
     where p is outside D^fcs_l and m is the nearest obstacle, so the pair's gap is measured between
     those regions for (l, m) and (m, l); the rule's bound beta / (2 sqrt 2) is reported beside it
     (`eps_star_lambda_bound`), since then every jump lowers d_lambda at the true position.
+
+    Obstacles are numbered from 1 in the record (`gap_q_per_obstacle`'s keys, the pairs), as in messages and
+    figures (docs/CONVENTIONS.md).
     """
     from scipy.ndimage import distance_transform_edt
 
@@ -328,7 +331,8 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
     scale = 2 * np.sqrt(2)
     q_gap, (lam_pair, lam_gap) = min(q_gaps), min(pairs.items(), key=lambda kv: kv[1]) if pairs else ((0, 0), np.inf)
     return {"layout": layout.name, "resolution": resolution, "gap_q": round(q_gap, 4),
-            "eps_star_q": round(float(q_gap / scale), 4), "gap_q_per_obstacle": [round(g, 4) for g in q_gaps],
+            "eps_star_q": round(float(q_gap / scale), 4),
+            "gap_q_per_obstacle": {str(l + 1): round(g, 4) for l, g in enumerate(q_gaps)},
             "gap_lambda": round(float(lam_gap), 4), "eps_star_lambda": round(float(lam_gap) / scale, 4),
             "narrowest_lambda_pair": list(lam_pair),
             "gap_lambda_per_pair": {f"{a}-{b}": round(g, 4) for (a, b), g in pairs.items()},
