@@ -1,6 +1,9 @@
 """Capture the flag (App. C.3, `multihyrl.ctf`): each rule on a hand-built state, the other player
 in the image, the set-point frame of the controllers, and a short game end to end."""
 
+import json
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -260,3 +263,37 @@ def test_frame_titles_name_a_long_agent_spec_by_its_colour():
     view.show(1)
     assert view.title.get_text().endswith("normal 1 : 3 blue")
     plt.close(fig)
+
+
+def test_a_stopped_tournament_resumes_with_the_settings_left_and_writes_what_one_call_would(tmp_path, monkeypatch):
+    """`run_tournament` keeps each noise setting once played; a second call after a stop plays only the
+    settings left, and its ctf.json holds the same games as an uninterrupted call's."""
+    args = dict(games=2, seconds=1.0, noise=((0.2, 0.0), (0.0, 0.3)), seed=3, red="normal", blue="normal",
+                progress=False)
+    whole = ctf.run_tournament(tmp_path / "whole", **args)
+    played, real = [], ctf.play_jit
+
+    def stopped_after_one(*a, **k):
+        if played:
+            raise KeyboardInterrupt
+        played.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(ctf, "play_jit", stopped_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        ctf.run_tournament(tmp_path / "resumed", **args)
+    assert (tmp_path / "resumed" / ctf.PARTIAL / "setting-0.json").exists()
+    calls = []
+    monkeypatch.setattr(ctf, "play_jit", lambda *a, **k: calls.append(1) or real(*a, **k))
+    resumed = ctf.run_tournament(tmp_path / "resumed", **args)
+    assert len(calls) == 1  # the second setting only
+    assert not (tmp_path / "resumed" / ctf.PARTIAL).exists()
+    load = lambda r: json.loads(Path(r["json"]).read_text())  # noqa: E731
+    assert [s["games"] for s in load(resumed)["settings"]] == [s["games"] for s in load(whole)["settings"]]
+    assert resumed["rows"] == whole["rows"]
+    # another agent or other noise in the same folder is another tournament: the kept setting is not reused
+    kept = load(whole)["settings"][1]
+    ctf.PartialTournament(tmp_path / "other", "id-a").save(1, kept, None)
+    assert ctf.PartialTournament(tmp_path / "other", "id-a").load(1, (0.0, 0.3)) == (kept, None)
+    assert ctf.PartialTournament(tmp_path / "other", "id-b").load(1, (0.0, 0.3)) is None
+    assert ctf.PartialTournament(tmp_path / "other", "id-a").load(1, (0.2, 0.0)) is None

@@ -163,8 +163,21 @@ def test_status_reads_done_stopped_and_left_trainings_and_the_time_left(tmp_path
     _lock_of(os.getpid(), tmp_path)  # a study holding the lock: the first unfinished part of each pi_q runs
     state = {(r.seed, r.part): r.state for r in S.study_status(tmp_path, cfg)}
     assert state[(1, "pi0")] == "running" and state[(1, "pi1")] == "running" and state[(1, "pi0/tune-1")] == "left"
-    text = S.format_status(tmp_path, S.study_status(tmp_path, cfg))
+    text = S.format_status(tmp_path, cfg, S.study_status(tmp_path, cfg))
     assert "running (pid" in text and "6 of 12 trainings done" in text
+    # seed 3's experiments running (an experiment stage's running.json): no training runs meanwhile
+    (tmp_path / "seed-3" / "ctf").mkdir()
+    (tmp_path / "seed-3" / "ctf" / "running.json").write_text("{}")
+    assert S.evaluating(tmp_path, cfg) == (3, "ctf")
+    assert not any(r.state == "running" for r in S.study_status(tmp_path, cfg))
+    assert "seed 3   experiment 'ctf' running" in S.format_status(tmp_path, cfg, S.study_status(tmp_path, cfg))
+    # once seed 3's chain is done, the experiments left are estimated from its stage records
+    (tmp_path / "seed-3" / "ctf" / "running.json").unlink()
+    (tmp_path / "seed-3" / "ctf" / "stage.json").write_text('{"seconds": 1800}')
+    (tmp_path / "seed-3" / "provenance.json").write_text("{}")
+    assert S.experiments_seconds(tmp_path, cfg) == (1800.0, 3)
+    assert "experiments of 1 seed(s) left, one at a time: about 0.5 h" in S.format_status(
+        tmp_path, cfg, S.study_status(tmp_path, cfg))
 
 
 # ----------------------------------------------------------------------------- report

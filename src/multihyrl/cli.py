@@ -699,7 +699,7 @@ def cmd_reproduce(args) -> None:
         from .study import format_status, run_study, study_status
 
         if args.status:
-            print(format_status(args.out, study_status(args.out, cfg), cfg.side_by_side))
+            print(format_status(args.out, cfg, study_status(args.out, cfg)))
             return
         if args.ship:
             from .study import ship_seeds
@@ -708,7 +708,7 @@ def cmd_reproduce(args) -> None:
                 print(f"shipped {path}")
             return
         run_study(args.out, cfg, progress=not args.no_progress, log=log)
-        print(format_status(args.out, study_status(args.out, cfg), cfg.side_by_side))
+        print(format_status(args.out, cfg, study_status(args.out, cfg)))
         return
     if args.status or args.ship:
         raise MultiHyRLError("--status and --ship read a seed study: give its --seeds (or a --config with `seeds`)")

@@ -499,7 +499,10 @@ def run_tournament(out, games: int = 200, seconds: float = 250.0, noise=DEFAULT_
                    progress: bool = True) -> dict:
     """`multihyrl experiment ctf`: `games` games per noise setting (half with the bases exchanged
     with `swap_bases`), each setting one batched, jitted `play`; writes ctf.json, ctf.md, ctf.png
-    (still frames of game 0 of the first setting) and ctf.gif (that game animated) under `out`."""
+    (still frames of game 0 of the first setting) and ctf.gif (that game animated) under `out`.
+    Resumable: each noise setting, once played, is kept in `out/partial/` (`PartialTournament`), so a call
+    stopped part way and made again with the same settings and agents plays only the settings left, and
+    writes what one uninterrupted call would (the wall times aside)."""
     from tqdm import tqdm
 
     from .agents import make_controller
@@ -522,20 +525,29 @@ def run_tournament(out, games: int = 200, seconds: float = 250.0, noise=DEFAULT_
     keys = game_keys(seed, games)
     swap = np.arange(games) >= games // 2 if swap_bases else np.zeros(games, bool)
     phase = noise_phases(seed, games, noise_phase)
+    command = tournament_command(out, games, seconds, noise, seed, swap_bases, red, blue, noise_phase)
+    partial = PartialTournament(out / PARTIAL, tournament_identity(command, controllers, per_game))
     settings, rows, traces = [], [], []
     bar = tqdm(noise, desc="ctf", unit="setting", disable=not progress)
-    for eps in bar:
+    for i, eps in enumerate(bar):
         bar.set_postfix_str(f"{games} games, noise {eps[0]:g},{eps[1]:g}")
-        t0 = time.perf_counter()
-        final, trace = play_jit(*controllers, cfg, jnp.tile(jnp.asarray(eps, jnp.float32), (games, 1)), keys,
-                                jnp.asarray(swap), jnp.asarray(phase), per_game)
-        final = jax.block_until_ready(final)
-        wall = time.perf_counter() - t0
-        records = game_records(final, tuple(c.summary(lg) for c, lg in zip(controllers, final.logic)), swap, phase)
-        row = summarise(records, eps, red, blue)
-        rows.append(row)
-        traces.append(jax.tree_util.tree_map(np.asarray, trace))
-        settings.append({"noise": list(eps), "wall_s": round(wall, 2), "summary": row, "games": records})
+        if (done := partial.load(i, eps)) is not None:  # played by an earlier, interrupted call
+            setting, trace = done
+        else:
+            t0 = time.perf_counter()
+            final, trace = play_jit(*controllers, cfg, jnp.tile(jnp.asarray(eps, jnp.float32), (games, 1)), keys,
+                                    jnp.asarray(swap), jnp.asarray(phase), per_game)
+            final = jax.block_until_ready(final)
+            wall = time.perf_counter() - t0
+            records = game_records(final, tuple(c.summary(lg) for c, lg in zip(controllers, final.logic)), swap,
+                                   phase)
+            setting = {"noise": list(eps), "wall_s": round(wall, 2), "summary": summarise(records, eps, red, blue),
+                       "games": records}
+            trace = jax.tree_util.tree_map(np.asarray, trace)
+            partial.save(i, setting, trace if i == 0 else None)
+        rows.append(setting["summary"])
+        traces.append(trace)
+        settings.append(setting)
     bar.close()
     seconds_sim = sum(s["wall_s"] for s in settings)
     head = (f"# Capture the flag (App. C.3): {red} (red) vs {blue} (blue)\n\n"
@@ -543,7 +555,6 @@ def run_tournament(out, games: int = 200, seconds: float = 250.0, noise=DEFAULT_
             f"{'bases swapped in half of the games' if swap_bases else 'unswapped bases'}, noise phase "
             f"{noise_phase}. blue - red: mean score difference per game with its 95% t interval; "
             f"resets per game by cause; diff by side: unswapped / swapped games.")
-    command = tournament_command(out, games, seconds, noise, seed, swap_bases, red, blue, noise_phase)
     md = out / "ctf.md"
     md.write_text(markdown_summary(rows, head + f"\n\nReproduce: `{command}`"))
     title = f"{red} (red) vs {blue} (blue), game 0, eps_p = {noise[0][0]:g}, eps_xi = {noise[0][1]:g}"
@@ -556,9 +567,69 @@ def run_tournament(out, games: int = 200, seconds: float = 250.0, noise=DEFAULT_
            "simulation_s": round(seconds_sim, 2), "wall_s": round(time.perf_counter() - start, 2), "summary": rows,
            "settings": settings}
     report.write_json(doc, out / "ctf.json")
+    partial.remove()
     return {"figure": str(png), "table": str(md), "json": str(out / "ctf.json"), "gif": str(gif),
             "seconds": doc["wall_s"], "simulation_seconds": seconds_sim, "episodes": games * len(noise),
             "rows": rows}
+
+
+PARTIAL = "partial"  # a tournament's settings played so far (removed once its files are written)
+
+
+def tournament_identity(command: str, controllers: tuple[Controller, Controller], per_game) -> str:
+    """What decides a tournament's games: its command line (settings, seed, agent specs) and both
+    controllers' parameters and static fields, so a retrained agent under the same name is not taken for
+    the old one."""
+    import hashlib
+
+    from .learning.checkpoint import params_hash
+
+    digest = hashlib.sha256(f"{command}|{list(per_game)}".encode())
+    for c in controllers:
+        leaves, treedef = jax.tree_util.tree_flatten_with_path(c)
+        digest.update(str(treedef).encode())
+        digest.update(params_hash({jax.tree_util.keystr(k): v for k, v in leaves}).encode())
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class PartialTournament:
+    """The noise settings of one tournament played so far: `setting-I.json` per setting (its summary and
+    games), `trace-0.npz` for the first (the figure's game), each tagged with `tournament_identity`."""
+
+    folder: Path
+    identity: str
+
+    def save(self, i: int, setting: dict, trace: Trace | None) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if trace is not None:
+            np.savez(self.folder / f"trace-{i}.npz", **trace._asdict())
+        report.write_json({"identity": self.identity, "setting": setting}, self.folder / f"setting-{i}.json")
+
+    def load(self, i: int, eps) -> tuple[dict, Trace | None] | None:
+        """Setting `i` as saved by this tournament (same identity and noise), or None."""
+        import json
+
+        path = self.folder / f"setting-{i}.json"
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        setting = doc.get("setting", {})
+        if doc.get("identity") != self.identity or setting.get("noise") != list(eps):
+            return None
+        if i != 0:
+            return setting, None
+        try:
+            with np.load(self.folder / f"trace-{i}.npz") as z:
+                return setting, Trace(**{k: z[k] for k in Trace._fields})
+        except (OSError, ValueError, KeyError):
+            return None
+
+    def remove(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def tournament_command(out, games, seconds, noise, seed, swap_bases, red, blue, noise_phase) -> str:

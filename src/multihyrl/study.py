@@ -131,7 +131,20 @@ def study_status(out: str | Path, cfg: ReproduceConfig) -> list[TrainingStatus]:
                 finished = (here / "agent.npz").exists() and done >= updates
                 rows.append(TrainingStatus(seed, part, "done" if finished else "stopped" if done else "left",
                                            done, updates, per_update))
-    return _mark_running(rows, lock_holder(out) is not None)
+    return _mark_running(rows, lock_holder(out) is not None and evaluating(out, cfg) is None)
+
+
+def evaluating(out: str | Path, cfg: ReproduceConfig) -> tuple[int, str] | None:
+    """(seed, stage) of the experiment a study is running (a stage folder of a seed holding `running.json`,
+    `reproduce.run_stage`, that is not a training), or None. While it runs, no training does."""
+    from .reproduce import STAGES
+
+    trainings = {s.name for s in STAGES if s.trains}
+    for seed in cfg.seeds:
+        for running in sorted(seed_dir(out, seed).glob("*/running.json")):
+            if running.parent.name not in trainings:
+                return seed, running.parent.name
+    return None
 
 
 def _mark_running(rows: list[TrainingStatus], running: bool) -> list[TrainingStatus]:
@@ -160,18 +173,44 @@ def time_left(rows: list[TrainingStatus], side_by_side: int = 2) -> float | None
     return sum((r.updates - r.updates_done) * rate for r in rows) / max(1, side_by_side)
 
 
-def format_status(out: str | Path, rows: list[TrainingStatus], side_by_side: int = 2) -> str:
+def experiments_seconds(out: str | Path, cfg: ReproduceConfig) -> tuple[float, int] | None:
+    """(seconds, seed) the experiments of one seed take, as measured on the study's last seed whose chain
+    finished (its `provenance.json` written) other than the first (which also plays the `compare`
+    references), or the first; None before any seed finished."""
+    from .reproduce import STAGES
+
+    trainings = {s.name for s in STAGES if s.trains}
+    finished = [seed for seed in cfg.seeds if (seed_dir(out, seed) / "provenance.json").exists()]
+    if not finished:
+        return None
+    seed = ([s for s in finished if s != cfg.seeds[0]] or finished)[-1]
+    seconds = 0.0
+    for record in seed_dir(out, seed).glob("*/stage.json"):
+        if record.parent.name not in trainings:
+            seconds += float(json.loads(record.read_text()).get("seconds", 0.0))
+    return seconds, seed
+
+
+def format_status(out: str | Path, cfg: ReproduceConfig, rows: list[TrainingStatus]) -> str:
     """`reproduce --status`: a line per training and the time left."""
     holder = lock_holder(Path(out))
     lines = [f"study {out}: " + (f"running (pid {holder['pid']}, since {holder['started']})" if holder
                                  else "not running")]
+    if holder and (now := evaluating(out, cfg)):
+        lines.append(f"  seed {now[0]:<3} experiment '{now[1]}' running (the trainings wait for it)")
     for r in rows:
         lines.append(f"  seed {r.seed:<3} {r.part:<12} {r.state:<8} {r.updates_done:>4} / {r.updates} updates")
     done = sum(r.state == "done" for r in rows)
+    side_by_side = cfg.side_by_side
     left = time_left(rows, side_by_side)
-    lines.append(f"{done} of {len(rows)} trainings done; time left "
+    lines.append(f"{done} of {len(rows)} trainings done; training time left "
                  + ("unknown (no update measured yet)" if left is None else
                     f"about {left / 3600:.1f} h at {side_by_side} side by side"))
+    unfinished = [seed for seed in cfg.seeds if not (seed_dir(out, seed) / "provenance.json").exists()]
+    if unfinished and (measured := experiments_seconds(out, cfg)):
+        lines.append(f"experiments of {len(unfinished)} seed(s) left, one at a time: about "
+                     f"{len(unfinished) * measured[0] / 3600:.1f} h (seed {measured[1]}'s took "
+                     f"{measured[0] / 60:.0f} min)")
     return "\n".join(lines)
 
 
