@@ -175,12 +175,12 @@ def test_mpc_applies_the_first_element_of_its_best_rollout():
 
 
 def test_the_band_rule_certifies_lambda(hybrid):
-    """The band rule's measured eps*_lambda matches its bound beta / (2 sqrt 2) on paper-8,
+    """The band rule's measured eps*_lambda matches its bound beta / (4 sqrt 2) on paper-8,
     where the paper's rule gives about 0 (its close pair is 3.19 apart)."""
     from multihyrl.hybrid.sets import certified_budgets
 
     c = certified_budgets(hybrid.sets.with_band(0.85), layouts.load("paper-8"), resolution=0.05)
-    assert c["eps_star_lambda_bound"] == pytest.approx(0.85 / (2 * np.sqrt(2)), abs=1e-4)
+    assert c["eps_star_lambda_bound"] == pytest.approx(0.85 / (4 * np.sqrt(2)), abs=1e-4)  # with the release
     assert c["eps_star_lambda"] >= c["eps_star_lambda_bound"] - 0.05 / np.sqrt(2)  # one raster cell
 
 
@@ -199,14 +199,32 @@ def test_band_rule_cells_and_nearest_first_gamma():
     assert [int(jump_map(members, 0, 2, jax.random.PRNGKey(s), nearest=1)[1]) for s in range(8)] == [1] * 8
 
 
+def test_band_rule_releases_an_obstacle_behind_the_vehicle_for_the_nearest_in_front():
+    """Obstacle l is behind where |p - p*| < |c_l - p*| - r_l; under the band rule its cell drops p while
+    the nearest obstacle is in front (`voronoi.released_behind`), and never when that one is behind too."""
+    from multihyrl.hybrid.voronoi import VoronoiConfig, relaxed_cells
+
+    centres = jnp.array([[4.0, 0.0], [2.0, 1.2]])  # obstacle 0 passed first on the way to p* = 0
+    cfg, p_star = VoronoiConfig(band=0.85), jnp.zeros(2)
+    p = jnp.array([[3.2, 1.0]])  # |p| = 3.35 < |c_0| - r = 3.5: behind; d_0 = 0.78, d_1 = 0.71: both in the band
+    assert np.asarray(relaxed_cells(centres, 0.5, p, cfg)).tolist() == [[True, True]]
+    assert np.asarray(relaxed_cells(centres, 0.5, p, cfg, p_star)).tolist() == [[False, True]]
+    # both behind (|p| = 1.0 < 1.83 and 3.5): nothing released, the band rule as it is
+    q = jnp.array([[1.0, 0.1]])
+    np.testing.assert_array_equal(relaxed_cells(centres, 0.5, q, cfg, p_star), relaxed_cells(centres, 0.5, q, cfg))
+    # the paper's rule (band 0) does not read p*
+    paper = VoronoiConfig()
+    np.testing.assert_array_equal(relaxed_cells(centres, 0.5, p, paper, p_star), relaxed_cells(centres, 0.5, p, paper))
+
+
 def test_band_rule_stops_lambda_chatter_under_the_switch_attack():
     """On paper-8's close pair, the switch attack at eps_p = 0.2 makes lambda flip under the
-    paper's rule; with band 0.85 (eps*_lambda = 0.30) lambda changes at most N - 1 times while
-    the true position is held."""
+    paper's rule; with band 1.2 (eps*_lambda >= 1.2 / (4 sqrt 2) = 0.21) lambda changes at most N - 1
+    times while the true position is held."""
     layout = layouts.load("paper-8")
     p = jnp.asarray(layout.centres[0] + layout.centres[4]) / 2  # on the bisector of obstacles 1 and 5
     counts = {}
-    for spec in ("hybrid", "hybrid:band=0.85"):
+    for spec in ("hybrid", "hybrid:band=1.2"):
         controller = make_controller(spec)
         attack = SwitchAttack(eps_p=0.2, eps_xi=0.0, layout=layout, setpoint=layout.schedule())
         logic = controller.init(jnp.zeros((1, 2), jnp.uint32), p[None], jnp.zeros(1), layout, jnp.zeros(2))
@@ -222,7 +240,7 @@ def test_band_rule_stops_lambda_chatter_under_the_switch_attack():
 
         logic, _ = jax.lax.scan(sample, logic, jnp.arange(1, 41))
         counts[spec] = int(logic.lambda_switches[0])
-    assert counts["hybrid:band=0.85"] <= layout.n_obstacles - 1
+    assert counts["hybrid:band=1.2"] <= layout.n_obstacles - 1
     assert counts["hybrid"] > 10, counts
 
 

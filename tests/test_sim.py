@@ -246,3 +246,21 @@ def test_hybrid_variants_share_one_compile():
     hybrid = make_controller("hybrid")
     with pytest.raises(ValueError, match="centre_line"):
         HybridController(hybrid.pi0, hybrid.pi1, hybrid.sets, hysteresis=False)
+
+
+def test_every_shipped_hybrid_variant_reaches_p_star_from_every_fig6_start_without_noise():
+    """The MultiHyRL agents the package ships and its experiments run by default (`hybrid`, the band rule of
+    `experiment robustness`, the one-obstacle pair, the authors' pi_q) succeed from each of Fig. 6's 100
+    starts on `paper-8` and `paper-10` when nothing perturbs them."""
+    from multihyrl.agents import make_controller
+    from multihyrl.robustness import BAND
+
+    failed = {}
+    for name in ("paper-8", "paper-10"):
+        layout = layouts.load(name)
+        starts = parse_ics("paper", np.asarray(layout.setpoint))
+        for agent in ("hybrid", f"hybrid:band={BAND:g}", "hybrid-one-obstacle", "authors-hybrid"):
+            raw = evaluate(make_controller(agent), layout, [SquareWave(0.0, 0.0)], starts).raw
+            ok = (raw.outcome == O.REACHED) | (raw.outcome == O.SETTLED)
+            failed[(name, agent)] = np.flatnonzero(~ok).tolist()
+    assert all(not v for v in failed.values()), failed

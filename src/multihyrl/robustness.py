@@ -10,7 +10,7 @@ batched simulation over all budgets (and for `bias`, all offsets), the three fix
 once per (agent, layout) for every attack (`run_every_attack`).
 
 Agents by default: the normal agent, the noise-trained PPO baseline, MultiHyRL under the paper's
-focus rule and under the band rule (`hybrid:band=0.85`, eps*_lambda = 0.30, docs/METHOD.md §8.1),
+focus rule and under the band rule (`hybrid:band=0.57`, eps*_lambda = 0.10, docs/METHOD.md §8.1),
 the authors' MultiHyRL, and the ablation without hysteresis.
 """
 
@@ -35,8 +35,9 @@ ATTACKS = ("square", "uniform", "bias", "action", "lookahead", "switch", "learne
 """The attacks run by default; `worst` is derived from those run."""
 KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch")
 """The attack kinds swept over every budget (`learned:NAME` is run at its adversary's budget)."""
-BAND = 0.85
-"""The band rule's beta in the default agents: 2 sqrt(2) x 0.3, so eps*_lambda = 0.30."""
+BAND = 0.57
+"""The band rule's beta in the default agents (eps*_lambda >= beta / (4 sqrt 2) = 0.10): the largest of the
+candidates 0.3, 0.57 and 0.85 with no failure on the `validation` layouts (docs/METHOD.md §8.1)."""
 
 SEVERITY = (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS, EpisodeOutcome.STUCK, EpisodeOutcome.SETTLED,
             EpisodeOutcome.REACHED)

@@ -100,9 +100,10 @@ class Sets:
 
         return dataclasses.replace(self, voronoi=dataclasses.replace(self.voronoi, band=float(band)))
 
-    def cells(self, layout, positions, t=0.0):
-        """Relaxed Voronoi cells (App. B.3) of every obstacle: bool (..., N)."""
-        return relaxed_cells(layout.centres_at(t), layout.radii, positions, self.voronoi)
+    def cells(self, layout, setpoint, positions, t=0.0):
+        """Relaxed Voronoi cells (App. B.3) of every obstacle: bool (..., N) (p* enters the band rule's
+        release only, `voronoi.released_behind`)."""
+        return relaxed_cells(layout.centres_at(t), layout.radii, positions, self.voronoi, setpoint)
 
     def members(self, layout, setpoint, positions, t=0.0):
         """Membership in every M^ext_{q,l}: bool (..., 2, N) (q = 0, 1; l = obstacle index)."""
@@ -111,7 +112,7 @@ class Sets:
         canon = transform(centres, setpoint, positions[..., None, :], self.partition.obstacle,
                           self.partition.setpoint)  # (..., N, 2)
         lab = self.label(canon)  # (..., N)
-        cell = self.cells(layout, positions, t)
+        cell = self.cells(layout, setpoint, positions, t)
         in0 = ((lab == 0) | (lab == 2)) & cell
         in1 = ((lab == 1) | (lab == 2)) & cell
         return jnp.stack([in0, in1], axis=-2)
@@ -123,7 +124,7 @@ class Sets:
         canon = transform(centre, setpoint, positions, self.partition.obstacle, self.partition.setpoint)
         lab = self.label(canon)
         in_q = (lab == q) | (lab == 2)
-        return in_q & jnp.take(self.cells(layout, positions, t), jnp.asarray(l), axis=-1)
+        return in_q & jnp.take(self.cells(layout, setpoint, positions, t), jnp.asarray(l), axis=-1)
 
     def bind(self, layout, setpoint, resolution: float = 0.01, chunk: int = 1 << 20) -> "BoundSets":
         """Precompute every M^ext_{q,l} of one static layout and set point on a world raster
@@ -285,8 +286,9 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
 
     Under the band rule (`voronoi`, Gamma = the nearest obstacle) lambda jumps from l to m only
     where p is outside D^fcs_l and m is the nearest obstacle, so the pair's gap is measured between
-    those regions for (l, m) and (m, l); the rule's bound beta / (2 sqrt 2) is reported beside it
-    (`eps_star_lambda_bound`), since then every jump lowers d_lambda at the true position.
+    those regions for (l, m) and (m, l); the rule's bound beta / (4 sqrt 2) is reported beside it
+    (`eps_star_lambda_bound`: the release of an obstacle behind the vehicle halves the band's
+    beta / (2 sqrt 2), docs/METHOD.md §8.1).
 
     Obstacles are numbered from 1 in the record (`gap_q_per_obstacle`'s keys, the pairs), as in messages and
     figures (docs/CONVENTIONS.md).
@@ -337,4 +339,4 @@ def certified_budgets(sets: Sets, layout, setpoint=None, resolution: float = 0.0
             "narrowest_lambda_pair": list(lam_pair),
             "gap_lambda_per_pair": {f"{a}-{b}": round(g, 4) for (a, b), g in pairs.items()},
             "focus_rule": f"band {sets.voronoi.band:g}" if band else "relaxed (App. B.3)",
-            **({"eps_star_lambda_bound": round(sets.voronoi.band / scale, 4)} if band else {})}
+            **({"eps_star_lambda_bound": round(sets.voronoi.band / (2 * scale), 4)} if band else {})}

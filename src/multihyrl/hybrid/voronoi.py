@@ -12,9 +12,18 @@ docs/METHOD.md §8.1), `band` = beta > 0, replaces the circle test: cell l holds
 boundary distance to obstacle l is within beta of the nearest one's, d_l(p) <= min_m d_m(p) +
 beta, and the supervisor's Gamma picks the nearest obstacle. Leaving l for m then needs
 d_l - d_m > beta, coming back d_m - d_l > beta: d_l - d_m, whose gradient has norm <= 2, changes
-by more than 2 beta, so the perceived position moves more than beta, and lambda cannot chatter
-under |dp_x|, |dp_y| <= eps_p while beta > 2 sqrt(2) eps_p (`sets.certified_budgets` measures
-it on the actual cells).
+by more than 2 beta, so the perceived position moves more than beta (`sets.certified_budgets` measures
+it on the actual cells; the release below halves it).
+
+The band rule releases an obstacle that is behind the vehicle (`released_behind`): obstacle l is behind
+where |p - p*| < |c_l - p*| - r_l (every point of it is farther from p* than the vehicle, so it cannot
+block the straight way to p*), and cell l then drops p while the nearest obstacle is not behind. Without
+the release the band could hold lambda on an obstacle already passed while a partner obstacle in front
+is nearer by less than beta, and pi_lambda, which meets partner obstacles in its image only, can stall in
+front of it (docs/METHOD.md §8.1). The regions "behind" of all obstacles are discs about p*, nested, so
+of two obstacles at most one can be released in favour of the other: the release adds no chatter between
+two obstacles behind. A released jump l -> m happens where d_l - d_m >= 0 and the way back where
+d_m - d_l > beta, so the certified budget becomes beta / (4 sqrt 2), half of the band's alone.
 
 Vectorised exactly, and unrolled over the (static) obstacle count so that everything is one
 elementwise kernel over the batch and the circle points: the nearest centre of a circle point
@@ -62,13 +71,16 @@ def _nearest(scores):
     return best, idx
 
 
-def relaxed_cells(centres, radii, positions, cfg: VoronoiConfig = VoronoiConfig()):
-    """Membership of every position in every relaxed cell: bool (..., N)."""
+def relaxed_cells(centres, radii, positions, cfg: VoronoiConfig = VoronoiConfig(), setpoint=None):
+    """Membership of every position in every relaxed cell: bool (..., N). Under the band rule, with
+    `setpoint` p* given, an obstacle behind the vehicle is released (`released_behind`)."""
     centres = jnp.asarray(centres, jnp.float32)
     radii = jnp.broadcast_to(jnp.asarray(radii, jnp.float32), centres.shape[:-1])
     positions = jnp.asarray(positions, jnp.float32)
     gaps = boundary_gaps(centres, radii, positions)
     within_band = gaps <= jnp.min(gaps, axis=-1, keepdims=True) + cfg.band
+    if setpoint is not None:
+        within_band = within_band & ~released_behind(centres, radii, positions, setpoint, gaps)
     # `band` is data (traced): both rules share one compilation, and band > 0 picks the band rule
     return jnp.where(jnp.asarray(cfg.band) > 0, within_band, _relaxed(centres, radii, positions, cfg))
 
@@ -93,6 +105,16 @@ def _relaxed(centres, radii, positions, cfg: VoronoiConfig):
     hit = jnp.stack([jnp.any(circle_nearest == m, axis=-1) for m in range(n)], axis=-1)
     own = nearest[..., None] == jnp.arange(n)
     return own | (hit & ~near_boundary[..., None])
+
+
+def released_behind(centres, radii, positions, setpoint, gaps):
+    """The band rule's release: bool (..., N), obstacle l behind the vehicle, |p - p*| < |c_l - p*| - r_l,
+    while the nearest obstacle (least `gaps`, d_m(p)) is not behind (module docstring)."""
+    setpoint = jnp.asarray(setpoint, jnp.float32)
+    to_goal = jnp.linalg.norm(positions - setpoint, axis=-1)[..., None]  # (..., 1)
+    behind = to_goal < jnp.linalg.norm(centres - setpoint[..., None, :], axis=-1) - radii  # (..., N)
+    nearest = jnp.argmin(gaps, axis=-1)[..., None]
+    return behind & ~jnp.take_along_axis(behind, nearest, axis=-1)
 
 
 def boundary_gaps(centres, radii, positions):
