@@ -74,3 +74,31 @@ def test_the_committed_pages_agree_with_their_raw_files():
     """README.md and docs/RESULTS.md as committed: every generated table is what its JSON file gives."""
     differences = check_pages(root=ROOT)
     assert not differences, str(differences[0])
+
+
+def _evaluation(agent, layout, counts):
+    return {"layout": layout, "agent": agent, "seed": 0,
+            "settings": [{"attack": attack, "counts": {"reached": 10 - f, "settled": 0, "stuck": f, "collision": 0,
+                                                        "out_of_bounds": 0}} for attack, f in counts.items()]}
+
+
+def test_several_evaluations_pool_per_agent_by_setting_or_by_layout_and_an_empty_pattern_is_refused(tmp_path):
+    """`setting_failures` / `layout_failures` read every file of `|`-joined glob patterns (`evaluate --json`
+    outputs) and sum each agent's failures per setting or per layout."""
+    from multihyrl.errors import MultiHyRLError
+    from multihyrl.results_page import TableSpec, table
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    docs = {"a/x-1.json": _evaluation("x", "L1", {"square(0,0)": 0, "square(0.2,0)": 2}),
+            "a/x-2.json": _evaluation("x", "L2", {"square(0,0)": 1, "square(0.2,0)": 3}),
+            "b/y-1.json": _evaluation("y", "L1", {"square(0,0)": 0, "square(0.2,0)": 0})}
+    for name, doc in docs.items():
+        (tmp_path / name).write_text(json.dumps(doc))
+    by_setting = table(TableSpec("a/x-*.json|b/*.json", "setting_failures"), tmp_path, "here")
+    assert by_setting.split("\n") == ["| agent | square(0,0) | square(0.2,0) | failures | episodes |",
+                                      "|---|---|---|---|---|", "| `x` | 1 | 5 | 6 | 40 |", "| `y` | 0 | 0 | 0 | 20 |"]
+    by_layout = table(TableSpec("a/*.json", "layout_failures"), tmp_path, "here")
+    assert by_layout.split("\n")[2] == "| `x` | 2 | 4 | 6 | 40 |"
+    with pytest.raises(MultiHyRLError, match="no results file matches c/"):
+        table(TableSpec("a/*.json|c/*.json", "setting_failures"), tmp_path, "here")

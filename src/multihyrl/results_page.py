@@ -7,9 +7,12 @@ A Markdown page marks each generated table with two comments:
     <!-- /results -->
 
 The opening comment names the JSON file (a path from the repository's root), the kind of table (`KINDS`) and,
-optionally, the columns in order. `write_pages` replaces what stands between the two comments by the table as
-the file gives it; `check_pages` compares instead and reports the first line that differs, so that a number on
-a page can never drift from its raw file. Prose around the tables is hand-written and left alone.
+optionally, the columns in order. A kind of `FILES_KINDS` reads several files instead: its source is one or
+more glob patterns joined by `|` (`docs/results/band-rule/release/hybrid_band_*_r8-*.json`), every match
+read in sorted order, and a pattern that matches nothing is an error. `write_pages` replaces what stands
+between the two comments by the table as the file gives it; `check_pages` compares instead and reports the
+first line that differs, so that a number on a page can never drift from its raw file. Prose around the
+tables is hand-written and left alone.
 """
 
 from __future__ import annotations
@@ -66,8 +69,40 @@ def failure_total_rows(doc: Mapping) -> list[dict]:
     return failure_rows(doc["summary"])
 
 
+def _pooled_failures(docs: Sequence[Mapping], column: Callable[[Mapping, Mapping], str]) -> list[dict]:
+    """`multihyrl evaluate --json` files pooled per agent: the failures of each setting of each file summed
+    into the column `column(doc, setting)` names, then the failures and episodes in all."""
+    from .report import failures
+
+    rows: dict[str, dict] = {}
+    for doc in docs:
+        row = rows.setdefault(doc["agent"], {"agent": f"`{doc['agent']}`"})
+        for setting in doc["settings"]:
+            counts, name = setting["counts"], column(doc, setting)
+            row[name] = row.get(name, 0) + failures(counts)
+            row["failures"] = row.get("failures", 0) + failures(counts)
+            row["episodes"] = row.get("episodes", 0) + sum(counts.values())
+    for row in rows.values():  # the totals last
+        row["failures"], row["episodes"] = row.pop("failures"), row.pop("episodes")
+    return list(rows.values())
+
+
+def setting_failure_rows(docs: Sequence[Mapping]) -> list[dict]:
+    """Evaluations pooled per agent, a column per setting (its attack's label) summed over the files."""
+    return _pooled_failures(docs, lambda doc, setting: setting["attack"])
+
+
+def layout_failure_rows(docs: Sequence[Mapping]) -> list[dict]:
+    """Evaluations pooled per agent, a column per layout summed over its settings."""
+    return _pooled_failures(docs, lambda doc, setting: doc["layout"])
+
+
 KINDS: dict[str, Callable[[Mapping], list[dict]]] = {"summary": summary_rows, "failures": failure_total_rows}
 """The kinds of generated table, each from a raw results file to its rows."""
+
+FILES_KINDS: dict[str, Callable[[Sequence[Mapping]], list[dict]]] = {"setting_failures": setting_failure_rows,
+                                                                      "layout_failures": layout_failure_rows}
+"""The kinds of generated table made from several raw files (a source of glob patterns)."""
 
 
 def parse_spec(text: str, where: str) -> TableSpec:
@@ -75,23 +110,40 @@ def parse_spec(text: str, where: str) -> TableSpec:
     words = text.split()
     if len(words) not in (2, 3) or (len(words) == 3 and not words[2].startswith("fields=")):
         raise MultiHyRLError(f"{where}: a results marker reads 'SOURCE KIND [fields=A,B,...]', got {text!r}")
-    if words[1] not in KINDS:
-        raise MultiHyRLError(f"{where}: unknown table kind {words[1]!r}; kinds: {', '.join(KINDS)}")
+    if words[1] not in KINDS and words[1] not in FILES_KINDS:
+        raise MultiHyRLError(f"{where}: unknown table kind {words[1]!r}; kinds: {', '.join([*KINDS, *FILES_KINDS])}")
     fields = tuple(words[2].removeprefix("fields=").split(",")) if len(words) == 3 else None
     return TableSpec(source=words[0], kind=words[1], fields=fields)
 
 
-def table(spec: TableSpec, root: Path, where: str) -> str:
-    """The Markdown table that `spec` asks for, from its file under `root`."""
-    path = root / spec.source
+def _read(path: Path, name: str, where: str) -> Mapping:
     try:
-        doc = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except FileNotFoundError:
-        raise MultiHyRLError(f"{where}: the results file {spec.source} does not exist") from None
+        raise MultiHyRLError(f"{where}: the results file {name} does not exist") from None
     except json.JSONDecodeError as exc:
-        raise MultiHyRLError(f"{where}: {spec.source} is not JSON ({exc})") from None
+        raise MultiHyRLError(f"{where}: {name} is not JSON ({exc})") from None
+
+
+def _matches(source: str, root: Path, where: str) -> list[Path]:
+    """Every file of a `|`-joined list of glob patterns under `root`, each pattern's in sorted order."""
+    paths = []
+    for pattern in source.split("|"):
+        found = sorted(root.glob(pattern))
+        if not found:
+            raise MultiHyRLError(f"{where}: no results file matches {pattern}")
+        paths += found
+    return paths
+
+
+def table(spec: TableSpec, root: Path, where: str) -> str:
+    """The Markdown table that `spec` asks for, from its file(s) under `root`."""
     try:
-        rows = KINDS[spec.kind](doc)
+        if spec.kind in FILES_KINDS:
+            rows = FILES_KINDS[spec.kind]([_read(p, str(p.relative_to(root)), where)
+                                           for p in _matches(spec.source, root, where)])
+        else:
+            rows = KINDS[spec.kind](_read(root / spec.source, spec.source, where))
     except (KeyError, TypeError):
         raise MultiHyRLError(f"{where}: {spec.source} has no rows for a {spec.kind!r} table") from None
     if spec.fields is not None:
