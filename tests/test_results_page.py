@@ -102,3 +102,37 @@ def test_several_evaluations_pool_per_agent_by_setting_or_by_layout_and_an_empty
     assert by_layout.split("\n")[2] == "| `x` | 2 | 4 | 6 | 40 |"
     with pytest.raises(MultiHyRLError, match="no results file matches c/"):
         table(TableSpec("a/*.json|c/*.json", "setting_failures"), tmp_path, "here")
+
+
+def test_json_comparison_allows_the_last_bits_of_another_cpu_and_names_the_first_difference():
+    from multihyrl.results_page import compare_json
+
+    doc = {"a": [1, 2.0, {"b": "x"}], "c": 0.30051}
+    assert compare_json(json.loads(json.dumps(doc)), doc) is None
+    assert compare_json({"a": [1, 2.0 + 1e-7, {"b": "x"}], "c": 0.30051}, doc) is None
+    assert compare_json({"a": [1, 2.5, {"b": "x"}], "c": 0.30051}, doc) == "/a/1: 2.5 instead of 2.0"
+    assert compare_json({"a": [1, 2.0, {"b": "y"}], "c": 0.30051}, doc) == "/a/2/b: 'y' instead of 'x'"
+    assert compare_json({"a": [1, 2.0], "c": 0.30051}, doc) == "/a: 2 items instead of 3"
+    assert "keys" in compare_json({"a": [1, 2.0, {"b": "x"}]}, doc)
+
+
+def test_a_marked_command_is_run_again_and_a_number_that_drifted_is_named(tmp_path, capsys):
+    """`multihyrl results --rerun` runs each '<!-- rerun: multihyrl ... --json PATH -->' command and compares
+    its output with the committed PATH: a tampered number is named with its path in the JSON, exit 1."""
+    from multihyrl.results_page import reruns
+
+    committed = json.loads((ROOT / "docs/results/band-rule/release/certify_band_0.57_paper-8.json").read_text())
+    tampered = {**committed, "eps_star_lambda": committed["eps_star_lambda"] + 0.05}
+    (tmp_path / "c.json").write_text(json.dumps(tampered))
+    marker = "<!-- rerun: multihyrl sets certify --layout paper-8 --band 0.57 --json c.json -->"
+    (tmp_path / "page.md").write_text(f"# Page\n\n{marker}\n")
+    assert [m.argv[:2] for m in reruns([marker], "page.md")] == [("sets", "certify")]
+    assert main(["results", "page.md", "--root", str(tmp_path), "--rerun"]) == 1
+    err = capsys.readouterr().err
+    assert "page.md:3:" in err and "/eps_star_lambda:" in err
+    with pytest.raises(Exception, match="a rerun marker reads"):
+        reruns(["<!-- rerun: multihyrl sets certify --layout paper-8 -->"], "page.md")
+
+
+def test_the_documented_commands_marked_on_the_committed_pages_give_their_committed_files(capsys):
+    assert main(["results", "--rerun", "--root", str(ROOT)]) == 0, capsys.readouterr().err

@@ -672,8 +672,15 @@ def cmd_sets_show(args) -> None:
 
 
 def cmd_results(args) -> int:
-    from .results_page import check_pages, write_pages
+    from .results_page import check_pages, rerun_pages, write_pages
 
+    if args.rerun:
+        failed = rerun_pages(args.pages or None, args.root, log=lambda msg: print(msg, file=sys.stderr))
+        for line in failed:
+            print(line, file=sys.stderr)
+        print(f"{len(failed)} documented command(s) no longer give their files" if failed
+              else "every marked command gives its committed file")
+        return 1 if failed else 0
     differences = (check_pages if args.check else write_pages)(args.pages or None, args.root)
     for d in differences:
         print(d, file=sys.stderr if args.check else sys.stdout)
@@ -960,6 +967,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("pages", nargs="*", help="Markdown pages, from --root (default: README.md docs/RESULTS.md)")
     p.add_argument("--check", action="store_true", help="write nothing; exit 1 when a table differs from its file")
     p.add_argument("--root", default=".", help="the repository's root, which the pages and sources are relative to")
+    p.add_argument("--rerun", action="store_true", help="run each command marked '<!-- rerun: multihyrl ... --json "
+                   "PATH -->' again and compare its output with PATH; exit 1 when one differs")
     p.set_defaults(func=cmd_results)
 
     check = sub.add_parser("check", help="sanity checks of trained agents")

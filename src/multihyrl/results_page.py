@@ -13,6 +13,14 @@ read in sorted order, and a pattern that matches nothing is an error. `write_pag
 between the two comments by the table as the file gives it; `check_pages` compares instead and reports the
 first line that differs, so that a number on a page can never drift from its raw file. Prose around the
 tables is hand-written and left alone.
+
+A documented command that takes seconds can be marked to be run again:
+
+    <!-- rerun: multihyrl sets certify --layout paper-8 --band 0.57 --json docs/results/x/certify.json -->
+
+`rerun_pages` runs each such command (`--json` pointed at a temporary file) and compares what it writes with
+the committed file, so a documented command keeps giving its documented number (`compare_json`: every key and
+value, numbers to a relative 1e-4).
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ PAGES = ("README.md", "docs/RESULTS.md")
 
 OPEN = re.compile(r"^<!-- results: (?P<spec>.*?) -->$")
 CLOSE = "<!-- /results -->"
+RERUN = re.compile(r"^<!-- rerun: (?P<command>.*?) -->$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,3 +233,88 @@ def write_pages(pages: Sequence[str | Path] | None = None, root: str | Path = ".
         if differences:
             (root / page).write_text(text)
     return [d for _, _, differences in rendered for d in differences]
+
+
+# ----------------------------------------------------------------------------- documented commands run again
+@dataclasses.dataclass(frozen=True)
+class Rerun:
+    """A documented command marked to be run again: its page and line, its words, its committed `--json` file."""
+
+    page: str
+    line: int  # 1-based
+    argv: tuple[str, ...]  # without the leading `multihyrl`
+    json: str
+
+
+def reruns(lines: Sequence[str], page: str) -> list[Rerun]:
+    """Every rerun marker of a page; one that is not `multihyrl ... --json PATH` is refused."""
+    import shlex
+
+    found = []
+    for i, line in enumerate(lines):
+        if (match := RERUN.match(line)) is None:
+            continue
+        words = shlex.split(match["command"])
+        if not words or words[0] != "multihyrl" or "--json" not in words[:-1]:
+            raise MultiHyRLError(f"{page}:{i + 1}: a rerun marker reads 'multihyrl COMMAND ... --json PATH', got "
+                                 f"{match['command']!r}")
+        found.append(Rerun(page, i + 1, tuple(words[1:]), words[words.index("--json") + 1]))
+    return found
+
+
+def compare_json(found, expected, where: str = "", rel: float = 1e-4) -> str | None:
+    """The path of the first difference between two JSON values (None: the same), numbers within `rel`
+    (relative, and absolute near 0), so that another CPU's last bits do not count."""
+    if isinstance(expected, bool) or isinstance(found, bool) or isinstance(expected, str) or expected is None:
+        return None if found == expected else f"{where or '/'}: {found!r} instead of {expected!r}"
+    if isinstance(expected, (int, float)) and isinstance(found, (int, float)):
+        ok = abs(found - expected) <= rel * max(1.0, abs(expected))
+        return None if ok else f"{where or '/'}: {found!r} instead of {expected!r}"
+    if isinstance(expected, dict) and isinstance(found, dict):
+        if set(found) != set(expected):
+            return f"{where or '/'}: keys {sorted(found)} instead of {sorted(expected)}"
+        return next((d for k in expected if (d := compare_json(found[k], expected[k], f"{where}/{k}", rel))), None)
+    if isinstance(expected, list) and isinstance(found, list):
+        if len(found) != len(expected):
+            return f"{where or '/'}: {len(found)} items instead of {len(expected)}"
+        return next((d for i, (a, b) in enumerate(zip(found, expected)) if (d := compare_json(a, b, f"{where}/{i}",
+                                                                                              rel))), None)
+    return f"{where or '/'}: {found!r} instead of {expected!r}"
+
+
+def rerun(marker: Rerun, root: Path) -> str | None:
+    """Run a marked command from `root` (its `--json` to a temporary file); what differs from the committed
+    file, or None."""
+    import subprocess
+    import sys
+    import tempfile
+
+    committed = root / marker.json
+    if not committed.is_file():
+        raise MultiHyRLError(f"{marker.page}:{marker.line}: the committed file {marker.json} does not exist")
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = list(marker.argv)
+        argv[argv.index("--json") + 1] = str(Path(tmp) / "out.json")
+        proc = subprocess.run([sys.executable, "-m", "multihyrl.cli", *argv, *(["--no-progress"] if
+                              _takes_no_progress(argv) else [])], cwd=root, capture_output=True, text=True)
+        if proc.returncode != 0:
+            return f"exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else ''}"
+        found = json.loads((Path(tmp) / "out.json").read_text())
+    return compare_json(found, json.loads(committed.read_text()))
+
+
+def _takes_no_progress(argv: Sequence[str]) -> bool:
+    return argv[0] in ("evaluate", "experiment", "falsify") and "--no-progress" not in argv
+
+
+def rerun_pages(pages: Sequence[str | Path] | None = None, root: str | Path = ".", log=print) -> list[str]:
+    """Run every marked command of the pages again; one line per command whose output differs from its file."""
+    root = Path(root)
+    failed = []
+    for page in _pages(pages, root):
+        for marker in reruns((root / page).read_text().split("\n"), str(page)):
+            log(f"rerun {page}:{marker.line}: multihyrl {' '.join(marker.argv)}")
+            if (difference := rerun(marker, root)) is not None:
+                failed.append(f"{page}:{marker.line}: `multihyrl {' '.join(marker.argv)}` no longer gives "
+                              f"{marker.json}: {difference}")
+    return failed
