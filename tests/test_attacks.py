@@ -254,16 +254,36 @@ def test_a_small_robustness_grid_end_to_end(tmp_path):
 
     cfg = R.RobustnessConfig(agents=("hybrid:band=0.85",), attacks=("square", "switch", "learned:adversary-normal"),
                              layouts=("paper-4",), ics="circle:7:2", budgets_override=((0.0, 0.0), (0.2, 0.0)))
+    assert cfg.facing == ("towards", "away") and cfg.env_of("away").horizon == 2 * cfg.env_of("towards").horizon
     result = R.run(tmp_path, cfg, progress=False)
     doc = json.loads((tmp_path / "robustness.json").read_text())
     learned = [r for r in doc["rows"] if r["attack"] == "learned:adversary-normal"]
-    assert [(r["agent"], r["eps_p"]) for r in learned] == [("hybrid:band=0.85", 0.2)]
+    assert [(r["agent"], r["eps_p"], r["facing"]) for r in learned] == [("hybrid:band=0.85", 0.2, "towards"),
+                                                                       ("hybrid:band=0.85", 0.2, "away")]
     for agent in cfg.agents:
         for eps in (0.0, 0.2):
-            rows = {r["attack"]: r for r in doc["rows"] if r["agent"] == agent and r["eps_p"] == eps}
-            assert rows["worst"]["success"] <= min(r["success"] for k, r in rows.items() if k != "worst")
+            for facing in cfg.facing:  # worst is taken per start, so within one facing
+                rows = {r["attack"]: r for r in doc["rows"]
+                        if r["agent"] == agent and r["eps_p"] == eps and r["facing"] == facing}
+                assert rows["worst"]["success"] <= min(r["success"] for k, r in rows.items() if k != "worst")
+                assert rows["square"]["episodes"] == 2
+    assert {s["facing"] for s in doc["summary"]} == {"towards", "away"}
     assert doc["certified"]["paper-4"]["eps_star_lambda_band_0.85"] >= 0.29
     assert_figure(result["figure"])
+
+
+def test_starts_turned_away_face_away_from_p_star():
+    from multihyrl import robustness as R
+    from multihyrl.errors import MultiHyRLError
+    from multihyrl.sim.ics import circle
+
+    starts = circle((0.0, 0.0), 7.0, 8)
+    away = R.turned_away(starts)
+    np.testing.assert_array_equal(away[:, :2], starts[:, :2])
+    to_goal = np.arctan2(-away[:, 1], -away[:, 0])
+    np.testing.assert_allclose(np.abs(np.angle(np.exp(1j * (away[:, 2] - to_goal)))), np.pi, atol=1e-5)
+    with pytest.raises(MultiHyRLError, match="--facing"):
+        R.RobustnessConfig(facing=("sideways",))
 
 
 def test_shared_simulations_give_each_attack_its_own_outcomes():

@@ -189,3 +189,15 @@ def test_every_shipped_agent_loads_and_records_what_made_it():
         if not name.startswith("authors-"):
             meta = read_sidecar(path)
             assert meta["command"].startswith("multihyrl ") and meta["steps"] > 0 and "seed" in meta, name
+
+
+def test_each_agent_keeps_one_colour_across_figures():
+    """`figures.agent_colours`: the normal agent red and the package's MultiHyRL blue wherever they appear, in
+    any order; p*, the sets and the modes use none of the agents' colours."""
+    from multihyrl import figures as F
+
+    assert F.agent_colours(["normal", "hybrid"]) == ["tab:red", "tab:blue"]
+    assert F.agent_colours(["hybrid:band=0.57", "normal"]) == ["tab:blue", "tab:red"]
+    others = F.agent_colours(["authors-hybrid", "normal-noise", "hybrid", "hybrid:hysteresis=off"])
+    assert others[2] == "tab:blue" and len(set(others)) == 4 and "tab:red" not in others
+    assert not {F.SETPOINT["color"], *F.MODE_COLOURS} & set(F.AGENT_COLOURS)

@@ -17,11 +17,8 @@ import numpy as np
 
 from .config import PAPER, EnvConfig
 from .errors import MultiHyRLError
-from .figures import pyplot
+from .figures import OBSTACLE, SET_COLOURS, SETPOINT, agent_colours, pyplot
 from .layouts import Layout, SetpointSchedule
-
-COLOURS = ("tab:red", "tab:blue", "tab:purple", "tab:brown")
-"""One colour per vehicle, in the order the agents are given."""
 
 
 @dataclass(frozen=True)
@@ -90,13 +87,12 @@ class FrameDrawer:
         ax.set(xlim=(-extent, extent), ylim=(-extent, extent), aspect="equal", xlabel="x [m]", ylabel="y [m]")
         self.shade = ax.imshow(np.zeros((2, 2, 4)), extent=(-extent, extent, -extent, extent), origin="lower",
                                zorder=1, interpolation="nearest")
-        self.obstacles = [plt.Circle((0, 0), float(r), color="0.5", zorder=2) for r in np.asarray(layout.radii)]
+        self.obstacles = [plt.Circle((0, 0), float(r), color=OBSTACLE, zorder=2) for r in np.asarray(layout.radii)]
         for c in self.obstacles:
             ax.add_patch(c)
-        (self.target,) = ax.plot([], [], "*", color="red", ms=13, zorder=6, label="p*")
+        (self.target,) = ax.plot([], [], ls="", ms=13, zorder=6, label="p*", **SETPOINT)
         self.trails, self.bodies, self.squares = [], [], []
-        for i, tr in enumerate(tracks):
-            colour = COLOURS[i % len(COLOURS)]
+        for tr, colour in zip(tracks, agent_colours([tr.name for tr in tracks])):
             (trail,) = ax.plot([], [], color=colour, lw=1.2, zorder=3, label=tr.name)
             body = plt.Polygon(np.zeros((3, 2)), closed=True, color=colour, zorder=5)
             square = plt.Polygon(np.zeros((4, 2)), closed=True, fill=False, ec=colour, ls="--", lw=1, zorder=4)
@@ -133,9 +129,7 @@ class FrameDrawer:
         if masks is not None:
             rgba = np.zeros(masks.shape[1:] + (4,), np.float32)
             only0, only1, both = masks[0] & ~masks[1], masks[1] & ~masks[0], masks[0] & masks[1]
-            rgba[only0] = (0.55, 0.7, 1.0, 0.45)
-            rgba[only1] = (0.55, 0.9, 0.55, 0.45)
-            rgba[both] = (1.0, 0.5, 0.5, 0.45)
+            rgba[only0], rgba[only1], rgba[both] = ((*c, 0.55) for c in SET_COLOURS)
             self.shade.set_data(rgba)
 
     def pixels(self) -> np.ndarray:

@@ -519,7 +519,7 @@ def cmd_experiment(args) -> None:
         for kind in args.attack or ():
             check_attack(kind)
         options = {"attacks": args.attack, "eps_p": args.eps_p, "eps_xi": args.eps_xi, "layouts": args.layout,
-                   "ics": args.ics}
+                   "ics": args.ics, "facing": args.facing}
         extra.update({k: v if k == "ics" else tuple(v) for k, v in options.items() if v}, quick=args.quick)
     elif args.name in ("fig3", "fig6", "fig9") and args.attack:
         from .agents import parse_attack
@@ -760,6 +760,9 @@ def add_experiment_options(p: argparse.ArgumentParser, name: str) -> None:
                        help="layouts ('holdout': the shipped random ones)")
         p.add_argument("--quick", action="store_true", help="one layout, three budgets, 20 starts")
         p.add_argument("--ics", help="starts (default paper: the paper's 100)")
+        p.add_argument("--facing", action="append", choices=("towards", "away"),
+                       help="the starts as given (towards p*) and / or turned by pi (away, over 20 s); repeatable; "
+                            "default both (--quick: towards)")
     if name == "random_layouts":
         p.add_argument("--ics", help="starts on every layout (default circle:7:40)")
         p.add_argument("--n-layouts", type=POSITIVE_INT, help="how many layouts (default 33)")

@@ -72,6 +72,7 @@ from . import report
 from .config import EVAL, EnvConfig
 from .env import error_vector, integrate, render_image_batch_last_in_scan
 from .errors import MultiHyRLError
+from .figures import AGENT_COLOURS, OBSTACLE
 from .layouts import Layout, visible_bound
 from .sim.noise import square_wave_sign
 from .sim.simulate import _box_exit, _first_entry
@@ -648,7 +649,7 @@ def json_config(cfg: CTFConfig) -> dict:
 
 
 # ----------------------------------------------------------------------------- figures
-COLOURS = ("tab:red", "tab:blue")
+COLOURS = AGENT_COLOURS[:2]  # the red and the blue player
 MAX_FRAME_NAME = 14
 """Characters of a player's name in a frame's title; a longer one is shown as its colour (the figure's title has it)."""
 
@@ -674,7 +675,7 @@ class FieldView:
         ax.grid(True, lw=0.3)
         ax.tick_params(labelsize=fontsize - 2)
         for c in cfg.obstacles:
-            ax.add_patch(Circle(c, cfg.obstacle_radius, color="0.6", lw=0))
+            ax.add_patch(Circle(c, cfg.obstacle_radius, color=OBSTACLE, lw=0))
         self.players = []
         for i, colour in enumerate(COLOURS):
             ax.add_patch(Circle(self.bases[i], cfg.grab_radius, fill=False, ls="--", lw=0.6, color=colour))

@@ -12,7 +12,16 @@ from pathlib import Path
 import numpy as np
 
 from .config import PAPER, EnvConfig
-from .figures import pyplot, save_figure
+from .figures import (
+    MODE_COLOURS,
+    OBSTACLE,
+    OUTCOME_COLOURS_BY_LABEL,
+    REFERENCE_COLOURS,
+    SET_COLOURS,
+    SETPOINT,
+    pyplot,
+    save_figure,
+)
 from .layouts import Layout
 from .types import EpisodeOutcome
 
@@ -23,14 +32,14 @@ def plural(n: int, noun: str) -> str:
 
 
 def draw_obstacles(ax, layout: Layout, setpoint, t: float = 0.0, numbers: bool = False) -> None:
-    """Grey discs for the obstacles and a red star at p* (the paper's convention)."""
+    """Grey discs for the obstacles and a star at p* (`figures.OBSTACLE`, `figures.SETPOINT`)."""
     plt = pyplot()
     for i, (c, r) in enumerate(zip(np.asarray(layout.centres_at(t)), np.asarray(layout.radii))):
-        ax.add_patch(plt.Circle(tuple(c), float(r), color="0.5", zorder=2))
+        ax.add_patch(plt.Circle(tuple(c), float(r), color=OBSTACLE, zorder=2))
         if numbers:
             ax.text(c[0], c[1], str(i + 1), ha="center", va="center", fontsize=7, color="white", zorder=3)
     sp = np.asarray(setpoint)
-    ax.plot(sp[0], sp[1], "*", color="red", markersize=12, zorder=5)
+    ax.plot(sp[0], sp[1], ls="", markersize=12, zorder=5, **SETPOINT)
 
 
 def plot_layout(layout: Layout, setpoint, pose, out: str | Path, config: EnvConfig = PAPER) -> Path:
@@ -97,7 +106,8 @@ def plot_pi_curve(rows: list[dict], out: str | Path, references: list[dict] = ()
     ax.plot(steps, [r["failures_without_noise"] for r in rows], "s--", label="failures without noise")
     ax.plot(steps, [r["collision"] for r in rows], "x:", label="collisions")
     for i, ref in enumerate(references):
-        ax.axhline(ref["failures"], color=f"C{3 + i}", lw=1, alpha=0.7, label=f"{ref['agent']}: {ref['failures']}")
+        ax.axhline(ref["failures"], color=REFERENCE_COLOURS[i % len(REFERENCE_COLOURS)], lw=1, alpha=0.7,
+                   label=f"{ref['agent']}: {ref['failures']}")
     ax.set_yscale("symlog", linthresh=10)  # the first snapshots fail by the hundred, the last by a few
     ax.set(xlabel="pi_0 training steps (M)", ylabel=f"of {rows[0]['episodes']} episodes" if rows else "",
            title="MultiHyRL along pi_q's training, random layouts")
@@ -108,7 +118,7 @@ def plot_pi_curve(rows: list[dict], out: str | Path, references: list[dict] = ()
 
 def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float = 0.04, extent: float = 9.0) -> Path:
     """Figs. 4, 5, 7: at each world point, for the obstacle whose Voronoi cell it is nearest to,
-    M^ext_{0,l} only blue, M^ext_{1,l} only green, their overlap red; Voronoi boundaries black."""
+    M^ext_{0,l} only, M^ext_{1,l} only and their overlap in `figures.SET_COLOURS`; Voronoi boundaries black."""
     import jax.numpy as jnp
 
     plt = pyplot()
@@ -120,21 +130,20 @@ def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float
     in0 = members[np.arange(len(pts)), 0, nearest]
     in1 = members[np.arange(len(pts)), 1, nearest]
     rgb = np.ones((len(pts), 3))
-    rgb[in0 & ~in1] = (0.55, 0.7, 1.0)
-    rgb[in1 & ~in0] = (0.55, 0.9, 0.55)
-    rgb[in0 & in1] = (1.0, 0.5, 0.5)
+    rgb[in0 & ~in1], rgb[in1 & ~in0], rgb[in0 & in1] = SET_COLOURS
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     ax.imshow(rgb.reshape(gx.shape + (3,)), origin="lower", extent=(-extent, extent, -extent, extent))
     if layout.n_obstacles > 1:
         ax.contour(gx, gy, nearest.reshape(gx.shape), levels=np.arange(layout.n_obstacles) + 0.5, colors="k",
                    linewidths=0.8)
     draw_obstacles(ax, layout, setpoint, numbers=True)
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    ax.legend(handles=[Patch(color=(0.55, 0.7, 1.0), label="M^ext_0,l only"),
-                       Patch(color=(0.55, 0.9, 0.55), label="M^ext_1,l only"),
-                       Patch(color=(1.0, 0.5, 0.5), label="overlap"),
-                       Patch(color="0.5", label="obstacle l"), Patch(color="red", label="p*")],
+    ax.legend(handles=[Patch(color=SET_COLOURS[0], label="M^ext_0,l only"),
+                       Patch(color=SET_COLOURS[1], label="M^ext_1,l only"),
+                       Patch(color=SET_COLOURS[2], label="overlap"),
+                       Patch(color=OBSTACLE, label="obstacle l"), Line2D([], [], ls="", ms=10, label="p*", **SETPOINT)],
               loc="lower left", fontsize=7, framealpha=0.9)
     ax.set(xlim=(-extent, extent), ylim=(-extent, extent), aspect="equal", xlabel="x [m]", ylabel="y [m]",
            title=f"{layout.name}: the extended sets of each point's nearest obstacle l\n"
@@ -142,13 +151,8 @@ def plot_sets(sets, layout: Layout, setpoint, out: str | Path, resolution: float
     return save_figure(fig, out)
 
 
-OUTCOME_COLOURS = {EpisodeOutcome.REACHED: "0.35", EpisodeOutcome.SETTLED: "tab:olive",
-                   EpisodeOutcome.STUCK: "tab:orange", EpisodeOutcome.COLLISION: "tab:red",
-                   EpisodeOutcome.OUT_OF_BOUNDS: "tab:purple"}
-"""Trajectory colour by outcome (memoryless agents)."""
-
-MODE_COLOURS = ("tab:blue", "tab:green")
-"""Trajectory colour by the active policy pi_q of a hybrid agent (q = 0, 1)."""
+OUTCOME_COLOURS = {o: OUTCOME_COLOURS_BY_LABEL[o.label] for o in EpisodeOutcome if o.label in OUTCOME_COLOURS_BY_LABEL}
+"""Trajectory colour by outcome (memoryless agents; `figures.OUTCOME_COLOURS_BY_LABEL`)."""
 
 
 def attack_text(attack) -> str:
@@ -211,8 +215,8 @@ def _legend_handles(hybrid: bool, memoryless: bool):
     plt = pyplot()
     handles = [Line2D([], [], ls="", marker="x", color="k", label="start"),
                Line2D([], [], ls="", marker="o", mfc="none", color="k", label="end"),
-               plt.Circle((0, 0), 1, color="0.5", label="obstacle"),
-               Line2D([], [], ls="", marker="*", color="red", ms=10, label="p*")]
+               plt.Circle((0, 0), 1, color=OBSTACLE, label="obstacle"),
+               Line2D([], [], ls="", ms=10, label="p*", **SETPOINT)]
     if hybrid:
         handles += [Line2D([], [], color=c, label=f"hybrid: pi_{q} active") for q, c in enumerate(MODE_COLOURS)]
     if memoryless:
@@ -292,7 +296,7 @@ def plot_hybrid_arc(ev, out: str | Path, setting: int = 0, episode: int = 0) -> 
     qs, ls = int(arr.stats["q_switches"][episode]), int(arr.stats["lambda_switches"][episode])
     ax1.set(ylabel="q", yticks=[0, 1], title=f"{plural(qs, 'q switch')}, {plural(ls, 'lambda switch')}")
     ax2 = fig.add_subplot(2, 2, 4, sharex=ax1)
-    ax2.step(t, lam[:len(t)] + 1, where="post", color="tab:red")
+    ax2.step(t, lam[:len(t)] + 1, where="post", color="k")
     ax2.set(ylabel="lambda (obstacle)", xlabel="t [s]", yticks=range(1, ev.layout.n_obstacles + 1))
     for a in (ax1, ax2):
         a.grid(alpha=0.3)

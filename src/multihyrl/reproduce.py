@@ -767,6 +767,7 @@ def run_robustness(ctx: Context) -> None:
     agents = (ctx.agent("normal"), ctx.agent("hybrid"), ctx.agent("hybrid:hysteresis=off"), *_compare_of(ctx.cfg))
     R.run(ctx.dir("robustness"), R.RobustnessConfig(agents=agents, attacks=x.robustness_attacks,
                                                     layouts=x.robustness_layouts, ics=x.robustness_ics,
+                                                    facing=("towards",),
                                                     seed=ctx.cfg.seed, budgets_override=x.robustness_budgets,
                                                     env=ctx.eval_env), progress=ctx.progress)
 

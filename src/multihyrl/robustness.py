@@ -11,7 +11,9 @@ once per (agent, layout) for every attack (`run_every_attack`).
 
 Agents by default: the normal agent, the noise-trained PPO baseline, MultiHyRL under the paper's
 focus rule and under the band rule (`hybrid:band=0.57`, eps*_lambda = 0.10, docs/METHOD.md §8.1),
-the authors' MultiHyRL, and the ablation without hysteresis.
+the authors' MultiHyRL, and the ablation without hysteresis. Starts: each start set as given (facing p*) and
+turned by pi (p* behind the vehicle, where heading noise near e_theta = +-pi can flip the turn), the latter over
+`AWAY_HORIZON_S`; `worst` is taken per start, so per facing.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 
 from . import layouts, report
 from .config import EVAL, EnvConfig
-from .figures import pyplot, save_figure
+from .figures import agent_colours, pyplot, save_figure
 from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, as_signal, evaluate
 from .sim.attacks import box_offsets, search_attack
 from .sim.ics import for_layout
@@ -44,6 +46,13 @@ SEVERITY = (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS, EpisodeOutco
 """Per start, the outcome that counts when several attacks (or offsets) are combined: the first of these."""
 
 
+FACINGS = ("towards", "away")
+"""The starts' headings of the grid: as the start set gives them (facing p*), and turned by pi (p* behind)."""
+AWAY_HORIZON_S = 20.0
+"""Seconds an episode from a start facing away lasts (turning round takes time: `reproduce`'s
+`away_horizon_s`); the other starts keep the environment's horizon (the paper's 10 s)."""
+
+
 @dataclass(frozen=True)
 class RobustnessConfig:
     agents: tuple[str, ...] = ("normal", "normal-noise", "hybrid", f"hybrid:band={BAND:g}", "authors-hybrid",
@@ -53,9 +62,22 @@ class RobustnessConfig:
     eps_xi: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5)  # at eps_p = 0
     layouts: tuple[str, ...] = ("paper-8", "paper-10", "holdout")
     ics: str = "paper"
+    facing: tuple[str, ...] = FACINGS  # every start as given, and turned away from p* (`turned_away`)
     seed: int = 0
     budgets_override: tuple[tuple[float, float], ...] = field(default=())
     env: EnvConfig = EVAL  # the simulation's environment (`SimConfig.env`)
+
+    def __post_init__(self):
+        from .errors import MultiHyRLError
+
+        if not self.facing or any(f not in FACINGS for f in self.facing) or len(set(self.facing)) < len(self.facing):
+            raise MultiHyRLError(f"--facing: some of {', '.join(FACINGS)}, each once, got {list(self.facing)}")
+
+    def env_of(self, facing: str) -> EnvConfig:
+        """The environment of the starts `facing`: `AWAY_HORIZON_S` for those facing away."""
+        from .config import samples_of
+
+        return self.env.replace(horizon=samples_of(AWAY_HORIZON_S, self.env.dt)) if facing == "away" else self.env
 
     @property
     def budgets(self) -> list[tuple[float, float]]:
@@ -64,8 +86,18 @@ class RobustnessConfig:
         return [(float(e), 0.0) for e in self.eps_p] + [(0.0, float(x)) for x in self.eps_xi if x > 0]
 
 
-QUICK = RobustnessConfig(layouts=("paper-8",), ics="circle:7:20", budgets_override=((0.0, 0.0), (0.1, 0.0), (0.2, 0.0)))
-"""`--quick`: one layout, three budgets, 20 starts."""
+QUICK = RobustnessConfig(layouts=("paper-8",), ics="circle:7:20", facing=("towards",),
+                         budgets_override=((0.0, 0.0), (0.1, 0.0), (0.2, 0.0)))
+"""`--quick`: one layout, three budgets, 20 starts facing p*."""
+
+
+def turned_away(starts: np.ndarray) -> np.ndarray:
+    """The starts with their headings turned by pi (a start facing p* then has p* behind it)."""
+    from .env.dynamics import wrap_angle
+
+    out = np.array(starts, np.float32)
+    out[:, 2] = np.asarray(wrap_angle(out[:, 2] + np.float32(np.pi)))
+    return out
 
 
 def worst_outcome(outcomes: np.ndarray, axis: int) -> np.ndarray:
@@ -210,13 +242,14 @@ def run_every_attack(controller, agent: str, layout, kinds, budgets, starts, see
     return out
 
 
-def _row(agent, kind, budget, layout_name, arrays, j) -> dict:
+def _row(agent, kind, budget, layout_name, facing, arrays, j) -> dict:
     outcomes = arrays["outcome"][j]
     counts = report.outcome_counts(outcomes)
     n = len(outcomes)
     k = report.successes(counts)
     low, high = report.wilson_interval(k, n)
     row = {"agent": agent, "attack": kind, "eps_p": budget[0], "eps_xi": budget[1], "layout": layout_name,
+           "facing": facing,
            "episodes": n, "success": k, "success_rate": round(k / n, 4), "ci95": [round(low, 4), round(high, 4)],
            "collision": counts["collision"], "stuck": counts["stuck"], "out_of_bounds": counts["out_of_bounds"],
            "mean_min_clearance": round(float(np.mean(arrays["min_clearance"][j])), 4)}
@@ -243,22 +276,24 @@ def run(out: str | Path, cfg: RobustnessConfig = RobustnessConfig(), progress: b
     names = expand_layouts(list(cfg.layouts))
     rows = []
     t0 = time.perf_counter()
-    cases = [(a, n) for n in names for a in cfg.agents]  # layouts outer: agents of one layout share compiles
+    # layouts outer: agents of one layout share compiles; then the starts' facing (one horizon each)
+    cases = [(a, n, f) for n in names for f in cfg.facing for a in cfg.agents]
     n_obstacles = {n: layouts.load(n).n_obstacles for n in names}
-    bar = tqdm(total=len(cases), desc="robustness", unit="agent x layout", disable=not progress)
-    for i, (agent, name) in enumerate(cases):
+    bar = tqdm(total=len(cases), desc="robustness", unit="agent x layout x facing", disable=not progress)
+    for i, (agent, name, facing) in enumerate(cases):
         controller = make_controller(agent)
         layout = layouts.load(name)
         label = Path(name).stem if name.endswith(".json") else name
         starts = for_layout(cfg.ics, layout)
-        bar.set_postfix_str(f"{agent} / {label}")
+        starts = turned_away(starts) if facing == "away" else starts
+        bar.set_postfix_str(f"{agent} / {label} / facing {facing}")
         per_attack = run_every_attack(controller, agent, layout, cfg.attacks, budgets, starts, cfg.seed,
-                                      SimConfig(env=cfg.env))
+                                      SimConfig(env=cfg.env_of(facing)))
         bar.update()
         stacked = {"outcome": worst_outcome(np.stack([v["outcome"] for v in per_attack.values()]), axis=0),
                    "min_clearance": np.min([v["min_clearance"] for v in per_attack.values()], axis=0)}
         for kind, arrays in [*per_attack.items(), ("worst", stacked)]:
-            rows += [_row(agent, kind, b, label, arrays, j) for j, b in enumerate(budgets)
+            rows += [_row(agent, kind, b, label, facing, arrays, j) for j, b in enumerate(budgets)
                      if arrays.get("run", np.ones(len(budgets), bool))[j]]
         # each executable keeps memory mappings, and a long grid would reach the kernel's limit on
         # them (vm.max_map_count): drop them when the obstacle count (hence every shape) changes
@@ -309,15 +344,16 @@ def certify(names: list[str], bands: list[float] = ()) -> dict[str, dict]:
 
 
 def pooled(rows: list[dict]) -> list[dict]:
-    """Rows summed over layouts: per agent x attack x budget."""
+    """Rows summed over layouts: per agent x attack x budget x facing."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["agent"], r["attack"], r["eps_p"], r["eps_xi"]), []).append(r)
+        groups.setdefault((r["agent"], r["attack"], r["eps_p"], r["eps_xi"], r["facing"]), []).append(r)
     out = []
-    for (agent, attack, ep, exi), rs in groups.items():
+    for (agent, attack, ep, exi, facing), rs in groups.items():
         n, k = sum(r["episodes"] for r in rs), sum(r["success"] for r in rs)
         low, high = report.wilson_interval(k, n)
-        out.append({"agent": agent, "attack": attack, "eps_p": ep, "eps_xi": exi, "episodes": n, "success": k,
+        out.append({"agent": agent, "attack": attack, "eps_p": ep, "eps_xi": exi, "facing": facing, "episodes": n,
+                    "success": k,
                     "success_rate": round(k / n, 4), "ci95": [round(low, 4), round(high, 4)],
                     "collision": sum(r["collision"] for r in rs), "stuck": sum(r["stuck"] for r in rs),
                     "layouts": len(rs)})
@@ -326,18 +362,20 @@ def pooled(rows: list[dict]) -> list[dict]:
 
 def _table(summary: list[dict]) -> list[dict]:
     return [{"agent": s["agent"], "attack": s["attack"], "eps_p": s["eps_p"], "eps_xi": s["eps_xi"],
-             "success": f"{s['success']} / {s['episodes']}", "rate": s["success_rate"],
+             "facing": s["facing"], "success": f"{s['success']} / {s['episodes']}", "rate": s["success_rate"],
              "95% CI": f"[{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]", "collision": s["collision"], "stuck": s["stuck"]}
             for s in summary]
 
 
 def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path:
     """Success against the budget: one panel per attack (columns), eps_p sweep (top) and eps_xi
-    sweep (bottom), one line per agent, 95% intervals as bands."""
+    sweep (bottom), one line per agent (dashed: its starts facing away), 95% intervals as bands."""
 
     plt = pyplot()
     attacks = list(dict.fromkeys(s["attack"] for s in summary))
     agents = list(dict.fromkeys(s["agent"] for s in summary))
+    facings = list(dict.fromkeys(s["facing"] for s in summary))
+    colours = agent_colours(agents)
     sweeps = [(k, o) for k, o in (("eps_p", "eps_xi"), ("eps_xi", "eps_p"))
               if any(s[o] == 0.0 and s[k] > 0 for s in summary)] or [("eps_p", "eps_xi")]  # rows with data only
     fig, axes = plt.subplots(len(sweeps), len(attacks), figsize=(3.1 * len(attacks), 3.0 * len(sweeps) + 0.6),
@@ -345,19 +383,22 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
     for c, attack in enumerate(attacks):
         for r, (axis_key, other) in enumerate(sweeps):
             ax = axes[r][c]
-            for a, agent in enumerate(agents):
+            for (a, agent), facing in ((a, f) for a in enumerate(agents) for f in facings):
                 pts = sorted((s[axis_key], s["success_rate"], *s["ci95"]) for s in summary
-                             if s["agent"] == agent and s["attack"] == attack and s[other] == 0.0)
+                             if s["agent"] == agent and s["attack"] == attack and s[other] == 0.0
+                             and s["facing"] == facing)
                 if not pts:
                     continue
                 x, y, lo, hi = map(np.array, zip(*pts))
-                color = f"C{a % 10}"
+                color, style = colours[a], "--" if facing == "away" else "-"
+                label = f"{agent} (facing away)" if facing == "away" and len(facings) > 1 else agent
                 if len(pts) == 1:  # one budget (a learned adversary's): points side by side with intervals
-                    x = x + 0.006 * (a - (len(agents) - 1) / 2)
-                    ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o", ms=4, color=color, capsize=3, label=agent)
+                    x = x + 0.006 * (a - (len(agents) - 1) / 2) + (0.003 if facing == "away" else 0.0)
+                    ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="o" if facing != "away" else "s", ms=4, color=color,
+                                capsize=3, label=label)
                     continue
-                ax.plot(x, y, marker="o", ms=3, lw=1.2, color=color, label=agent)
-                ax.fill_between(x, lo, hi, color=color, alpha=0.15)
+                ax.plot(x, y, marker="o", ms=3, lw=1.2, ls=style, color=color, label=label)
+                ax.fill_between(x, lo, hi, color=color, alpha=0.15 if facing != "away" else 0.08)
             if certified and axis_key == "eps_p":  # eps*_q (dotted) and the band rule's eps*_lambda (dashed)
                 for entry in certified.values():
                     ax.axvline(entry["eps_star_q"], color="k", ls=":", lw=0.8)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import report
-from .figures import pyplot, save_figure
+from .figures import AGENT_COLOURS, REFERENCE_COLOURS, pyplot, save_figure
 from .reproduce import ReproduceConfig
 
 
@@ -310,14 +310,15 @@ def plot_seeds(seeds: dict[int, Headline], references: dict[str, Headline], aggr
     for ax, m in zip(axes.flat, METRICS):
         values = [(s, metric_value(h, m.field)) for s, h in seeds.items()]
         values = [(s, v) for s, v in values if v is not None]
-        ax.scatter([v for _, v in values], np.zeros(len(values)), color="tab:blue", zorder=3, label="training seeds")
+        ax.scatter([v for _, v in values], np.zeros(len(values)), color=AGENT_COLOURS[1], zorder=3,
+                   label="training seeds")
         for s, v in values:
             ax.annotate(str(s), (v, 0), textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
         a = aggregates[m.field]
         if a is not None:
             ax.errorbar([a.median], [-0.5], xerr=[[a.median - a.median_ci[0]], [a.median_ci[1] - a.median]],
-                        fmt="s", color="tab:blue", capsize=3, label="median, 95% CI")
-        for (name, h), colour in zip(references.items(), ("tab:red", "tab:green", "tab:purple")):
+                        fmt="s", color=AGENT_COLOURS[1], capsize=3, label="median, 95% CI")
+        for (name, h), colour in zip(references.items(), REFERENCE_COLOURS):
             v = metric_value(h, m.field)
             if v is not None:
                 ax.axvline(v, color=colour, ls="--", lw=1, label=f"{name} (one run)")
