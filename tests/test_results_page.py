@@ -48,11 +48,20 @@ def test_the_failures_table_sums_each_agent_and_layout(tmp_path):
     assert rows == ["| normal | paper-8 | 20 | 6 | 1 | 1 |"]  # 2 x 10 episodes; 1 + 5 failures, 1 without noise
 
 
+def test_where_keeps_the_rows_that_match_every_condition(tmp_path):
+    marker = "<!-- results: raw/x.json summary fields=eps_p,stuck where=agent:normal,eps_p:0.2 -->"
+    page = _page(tmp_path, marker=marker)
+    assert main(["results", "page.md", "--root", str(tmp_path)]) == 0
+    assert [line for line in page.read_text().splitlines() if line.startswith("| 0")] == ["| 0.2 | 4 |"]
+
+
 @pytest.mark.parametrize(("marker", "expected"), [
     ("<!-- results: raw/x.json pivot -->", "unknown table kind 'pivot'; kinds: summary, failures"),
     ("<!-- results: raw/none.json summary -->", "the results file raw/none.json does not exist"),
     ("<!-- results: raw/x.json summary fields=agent,speed -->", "has no column 'speed'"),
-    ("<!-- results: raw/x.json -->", "a results marker reads 'SOURCE KIND [fields=A,B,...]'"),
+    ("<!-- results: raw/x.json -->", "a results marker reads 'SOURCE KIND [fields=A,B,...] [where="),
+    ("<!-- results: raw/x.json summary where=speed:1 -->", "has no column 'speed' to select rows by"),
+    ("<!-- results: raw/x.json summary where=agent -->", "where=COLUMN:VALUE"),
 ])
 def test_a_bad_marker_is_refused_naming_its_line_and_nothing_is_written(tmp_path, capsys, marker, expected):
     page = _page(tmp_path, marker=marker)

@@ -7,8 +7,9 @@ A Markdown page marks each generated table with two comments:
     <!-- /results -->
 
 The opening comment names the JSON file (a path from the repository's root), the kind of table (`KINDS`) and,
-optionally, the columns in order. A kind of `FILES_KINDS` reads several files instead: its source is one or
-more glob patterns joined by `|` (`docs/results/band-rule/release/hybrid_band_*_r8-*.json`), every match
+optionally, the columns in order (`fields=`) and the rows kept (`where=attack:worst,facing:away`). A kind of
+`FILES_KINDS` reads several files instead: its source is one or more glob patterns joined by `|`
+(`docs/results/band-rule/release/hybrid_band_*_r8-*.json`), every match
 read in sorted order, and a pattern that matches nothing is an error. `write_pages` replaces what stands
 between the two comments by the table as the file gives it; `check_pages` compares instead and reports the
 first line that differs, so that a number on a page can never drift from its raw file. Prose around the
@@ -44,12 +45,14 @@ RERUN = re.compile(r"^<!-- rerun: (?P<command>.*?) -->$")
 
 @dataclasses.dataclass(frozen=True)
 class TableSpec:
-    """One generated table: its raw file, its kind (`KINDS`) and its columns (None: every column, in the order
-    the rows first give them)."""
+    """One generated table: its raw file, its kind (`KINDS`), its columns (None: every column, in the order
+    the rows first give them) and the rows kept (`where`: (column, value) pairs a row must all match, the
+    value compared as text)."""
 
     source: str
     kind: str
     fields: tuple[str, ...] | None = None
+    where: tuple[tuple[str, str], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,14 +118,19 @@ FILES_KINDS: dict[str, Callable[[Sequence[Mapping]], list[dict]]] = {"setting_fa
 
 
 def parse_spec(text: str, where: str) -> TableSpec:
-    """`SOURCE KIND [fields=A,B,...]` of an opening comment; `where` names it in errors."""
+    """`SOURCE KIND [fields=A,B,...] [where=COLUMN:VALUE,...]` of an opening comment; `where` names it in errors."""
     words = text.split()
-    if len(words) not in (2, 3) or (len(words) == 3 and not words[2].startswith("fields=")):
-        raise MultiHyRLError(f"{where}: a results marker reads 'SOURCE KIND [fields=A,B,...]', got {text!r}")
+    options = dict(w.split("=", 1) for w in words[2:] if "=" in w)
+    if len(words) < 2 or len(options) != len(words) - 2 or set(options) - {"fields", "where"}:
+        raise MultiHyRLError(f"{where}: a results marker reads 'SOURCE KIND [fields=A,B,...] "
+                             f"[where=COLUMN:VALUE,...]', got {text!r}")
     if words[1] not in KINDS and words[1] not in FILES_KINDS:
         raise MultiHyRLError(f"{where}: unknown table kind {words[1]!r}; kinds: {', '.join([*KINDS, *FILES_KINDS])}")
-    fields = tuple(words[2].removeprefix("fields=").split(",")) if len(words) == 3 else None
-    return TableSpec(source=words[0], kind=words[1], fields=fields)
+    fields = tuple(options["fields"].split(",")) if "fields" in options else None
+    conditions = tuple(tuple(c.split(":", 1)) for c in options["where"].split(",")) if "where" in options else ()
+    if any(len(c) != 2 for c in conditions):
+        raise MultiHyRLError(f"{where}: where=COLUMN:VALUE,..., got {options['where']!r}")
+    return TableSpec(source=words[0], kind=words[1], fields=fields, where=conditions)
 
 
 def _read(path: Path, name: str, where: str) -> Mapping:
@@ -155,6 +163,10 @@ def table(spec: TableSpec, root: Path, where: str) -> str:
             rows = KINDS[spec.kind](_read(root / spec.source, spec.source, where))
     except (KeyError, TypeError):
         raise MultiHyRLError(f"{where}: {spec.source} has no rows for a {spec.kind!r} table") from None
+    for column, value in spec.where:
+        if column not in table_fields(rows):
+            raise MultiHyRLError(f"{where}: {spec.source} has no column {column!r} to select rows by")
+        rows = [r for r in rows if str(r.get(column)) == value]
     if spec.fields is not None:
         unknown = [f for f in spec.fields if f not in table_fields(rows)]
         if unknown:
