@@ -306,3 +306,19 @@ def test_shared_simulations_give_each_attack_its_own_outcomes():
         np.testing.assert_allclose(shared[kind]["min_clearance"], own["min_clearance"], atol=1e-6)
     assert not np.array_equal(shared["square"]["outcome"][1], shared["square"]["outcome"][0]) or \
         not np.array_equal(shared["square"]["min_clearance"][1], shared["square"]["min_clearance"][0])
+
+
+def test_a_grid_of_one_budget_per_sweep_is_drawn_as_dots(tmp_path, monkeypatch):
+    from conftest import assert_figure
+    from multihyrl import robustness as R
+
+    def row(agent, attack, ep, exi, facing, k):
+        return {"agent": agent, "attack": attack, "eps_p": ep, "eps_xi": exi, "facing": facing, "episodes": 20,
+                "success": k, "success_rate": k / 20, "ci95": [max(0.0, k / 20 - 0.1), min(1.0, k / 20 + 0.1)]}
+
+    summary = [row(a, k, ep, exi, f, 15) for a in ("normal", "hybrid") for k in ("square", "worst")
+               for ep, exi in ((0.2, 0.0), (0.0, 0.3)) for f in ("towards", "away")]
+    calls, real = [], R.plot_budget_points
+    monkeypatch.setattr(R, "plot_budget_points", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert_figure(R.plot(summary, tmp_path / "dots.png"))
+    assert calls == [1]

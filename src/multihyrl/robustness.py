@@ -369,8 +369,11 @@ def _table(summary: list[dict]) -> list[dict]:
 
 def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path:
     """Success against the budget: one panel per attack (columns), eps_p sweep (top) and eps_xi
-    sweep (bottom), one line per agent (dashed: its starts facing away), 95% intervals as bands."""
-
+    sweep (bottom), one line per agent (dashed: its starts facing away), 95% intervals as bands. A grid
+    with one budget per sweep is drawn as dots instead (`plot_budget_points`)."""
+    if (len({s["eps_p"] for s in summary if s["eps_xi"] == 0}) <= 1
+            and len({s["eps_xi"] for s in summary if s["eps_p"] == 0}) <= 1):  # no sweep to draw a line along
+        return plot_budget_points(summary, path)
     plt = pyplot()
     attacks = list(dict.fromkeys(s["attack"] for s in summary))
     agents = list(dict.fromkeys(s["agent"] for s in summary))
@@ -420,4 +423,48 @@ def plot(summary: list[dict], path: Path, certified: dict | None = None) -> Path
     fig.suptitle("Success under attacks on the observation (95% Wilson bands); worst = every attack at once; "
                  "dotted: eps*_q, dashed: eps*_lambda of the band rule", fontsize=10)
     fig.tight_layout(rect=(0, 0.1 if len(sweeps) == 1 else 0.07, 1, 0.92 if len(sweeps) == 1 else 0.96))
+    return save_figure(fig, path, tight=False)
+
+
+def plot_budget_points(summary: list[dict], path: Path) -> Path:
+    """A grid of one or two budgets: per budget (rows) and attack (columns), each agent's success as a dot with
+    its 95% Wilson interval, agents side by side (circles: starts facing p*, squares: facing away)."""
+    plt = pyplot()
+    attacks = list(dict.fromkeys(s["attack"] for s in summary))
+    agents = list(dict.fromkeys(s["agent"] for s in summary))
+    facings = list(dict.fromkeys(s["facing"] for s in summary))
+    budgets = sorted({(s["eps_p"], s["eps_xi"]) for s in summary}, reverse=True)
+    colours = agent_colours(agents)
+    fig, axes = plt.subplots(len(budgets), len(attacks), figsize=(2.2 * len(attacks) + 0.8, 2.6 * len(budgets) + 0.8),
+                             squeeze=False, sharey=True)
+    for r, (ep, exi) in enumerate(budgets):
+        for c, attack in enumerate(attacks):
+            ax = axes[r][c]
+            for a, agent in enumerate(agents):
+                for f, facing in enumerate(facings):
+                    row = next((s for s in summary if s["agent"] == agent and s["attack"] == attack
+                                and (s["eps_p"], s["eps_xi"]) == (ep, exi) and s["facing"] == facing), None)
+                    if row is None:
+                        continue
+                    x = a + (f - (len(facings) - 1) / 2) * 0.3
+                    y, (lo, hi) = row["success_rate"], row["ci95"]
+                    ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], fmt="o" if facing == "towards" else "s", ms=5,
+                                color=colours[a], capsize=3,
+                                label=f"{agent}" + (" (facing away)" if facing == "away" and len(facings) > 1 else ""))
+            if not ax.has_data():
+                ax.set_axis_off()
+                continue
+            ax.set(ylim=(-0.02, 1.02), xlim=(-0.6, len(agents) - 0.4), xticks=[])
+            ax.grid(axis="y", alpha=0.3)
+            ax.set_title(f"{attack}\neps_p = {ep:g}, eps_xi = {exi:g}", fontsize=8)
+            if c == 0:
+                ax.set_ylabel("success rate")
+    seen = {}
+    for ax in axes.ravel():
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
+    fig.legend(list(seen.values()), list(seen), loc="lower center", ncol=min(len(seen), 6), fontsize=8, frameon=False)
+    fig.suptitle("Success under attacks on the observation, 95% Wilson intervals; worst = every attack per start",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0.12, 1, 0.93))
     return save_figure(fig, path, tight=False)
