@@ -4,6 +4,7 @@ traceback or a result that looks real. Parsers and the layout validator are prop
 import json
 import math
 import shutil
+import sys
 
 import numpy as np
 import pytest
@@ -515,3 +516,13 @@ def test_one_layout_of_a_shipped_group_is_named_group_slash_name_everywhere(caps
         capsys, "evaluate", "--layout", "holdout")
     assert "no layout 'r8-999' in the shipped group 'holdout' (r8-218, " in one_error(
         capsys, "falsify", "--layout", "holdout/r8-999")
+
+
+def test_the_command_line_is_recorded_from_the_script_and_from_python_m(monkeypatch):
+    from multihyrl import cli
+
+    for argv0 in ("/venv/bin/multihyrl", "/src/multihyrl/cli.py", "/src/multihyrl/__main__.py"):
+        monkeypatch.setattr(sys, "argv", [argv0, "falsify", "--layout", "paper-8"])
+        assert cli._command_line() == "multihyrl falsify --layout paper-8"
+    monkeypatch.setattr(sys, "argv", ["/venv/bin/pytest", "-q"])
+    assert cli._command_line() == ""

@@ -145,3 +145,16 @@ def test_a_marked_command_is_run_again_and_a_number_that_drifted_is_named(tmp_pa
 
 def test_the_documented_commands_marked_on_the_committed_pages_give_their_committed_files(capsys):
     assert main(["results", "--rerun", "--root", str(ROOT)]) == 0, capsys.readouterr().err
+
+
+def test_falsify_records_give_a_row_each_with_the_broken_starts_by_outcome(tmp_path):
+    from multihyrl.results_page import TableSpec, table
+
+    doc = {"agent": "hybrid", "layout": "paper-8", "eps_p": 0.3, "eps_xi": 0.0, "starts": 3, "falsified": 2,
+           "rollouts_per_start": 12.5, "seconds": 61.2,
+           "per_start": [{"falsified": True, "outcome": "stuck"}, {"falsified": True, "outcome": "collision"},
+                         {"falsified": False, "outcome": "reached"}]}
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "falsify.json").write_text(json.dumps(doc))
+    lines = table(TableSpec("*/falsify.json", "falsified"), tmp_path, "here").split("\n")
+    assert lines[2] == "| `hybrid` | paper-8 | 0.3 | 0.0 | 2 of 3 | 1 | 1 | 0 | 12.5 | 61 |"

@@ -66,8 +66,11 @@ def _enable_compilation_cache() -> None:
 
 
 def _command_line() -> str:
-    """The command as typed, for artefact sidecars ('' when not run from the `multihyrl` script)."""
-    return "multihyrl " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("multihyrl") else ""
+    """The command as typed, for artefact sidecars: from the `multihyrl` script or `python -m multihyrl(.cli)`,
+    written as `multihyrl ...` ('' when `main` was called from Python, whose arguments are not `sys.argv`)."""
+    from_cli = sys.argv and (sys.argv[0].endswith("multihyrl") or
+                             Path(sys.argv[0]).parts[-2:] in (("multihyrl", "cli.py"), ("multihyrl", "__main__.py")))
+    return "multihyrl " + " ".join(sys.argv[1:]) if from_cli else ""
 
 
 def print_json(data: dict, path: str | None) -> None:

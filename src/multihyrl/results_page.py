@@ -109,11 +109,26 @@ def layout_failure_rows(docs: Sequence[Mapping]) -> list[dict]:
     return _pooled_failures(docs, lambda doc, setting: doc["layout"])
 
 
+def falsified_rows(docs: Sequence[Mapping]) -> list[dict]:
+    """`multihyrl falsify --out DIR` records (`DIR/falsify.json`), one row each: the agent, layout and budget,
+    the starts falsified by outcome, the rollouts per start and the seconds."""
+    rows = []
+    for doc in docs:
+        broken = [p["outcome"] for p in doc["per_start"] if p["falsified"]]
+        rows.append({"agent": f"`{doc['agent']}`", "layout": doc["layout"], "eps_p": doc["eps_p"],
+                     "eps_xi": doc["eps_xi"], "falsified": f"{doc['falsified']} of {doc['starts']}",
+                     "stuck": broken.count("stuck"), "collision": broken.count("collision"),
+                     "out_of_bounds": broken.count("out_of_bounds"), "rollouts per start": doc["rollouts_per_start"],
+                     "seconds": round(doc["seconds"])})
+    return rows
+
+
 KINDS: dict[str, Callable[[Mapping], list[dict]]] = {"summary": summary_rows, "failures": failure_total_rows}
 """The kinds of generated table, each from a raw results file to its rows."""
 
 FILES_KINDS: dict[str, Callable[[Sequence[Mapping]], list[dict]]] = {"setting_failures": setting_failure_rows,
-                                                                      "layout_failures": layout_failure_rows}
+                                                                      "layout_failures": layout_failure_rows,
+                                                                      "falsified": falsified_rows}
 """The kinds of generated table made from several raw files (a source of glob patterns)."""
 
 
