@@ -57,7 +57,10 @@ each) take about 75-95 s on a 2-core CPU, compilation included (docs/results/ctf
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
+import shutil
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -581,8 +584,6 @@ def tournament_identity(command: str, controllers: tuple[Controller, Controller]
     """What decides a tournament's games: its command line (settings, seed, agent specs) and both
     controllers' parameters and static fields, so a retrained agent under the same name is not taken for
     the old one."""
-    import hashlib
-
     from .learning.checkpoint import params_hash
 
     digest = hashlib.sha256(f"{command}|{list(per_game)}".encode())
@@ -609,8 +610,6 @@ class PartialTournament:
 
     def load(self, i: int, eps) -> tuple[dict, Trace | None] | None:
         """Setting `i` as saved by this tournament (same identity and noise), or None."""
-        import json
-
         path = self.folder / f"setting-{i}.json"
         try:
             doc = json.loads(path.read_text())
@@ -628,8 +627,6 @@ class PartialTournament:
             return None
 
     def remove(self) -> None:
-        import shutil
-
         shutil.rmtree(self.folder, ignore_errors=True)
 
 

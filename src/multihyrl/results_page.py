@@ -29,11 +29,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+import shlex
+import subprocess
+import sys
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from .errors import MultiHyRLError
-from .report import failure_rows, markdown_table, table_fields
+from .report import failure_rows, failures, markdown_table, table_fields
 
 PAGES = ("README.md", "docs/RESULTS.md")
 """The pages `multihyrl results` writes by default, from the repository's root."""
@@ -84,8 +88,6 @@ def failure_total_rows(doc: Mapping) -> list[dict]:
 def _pooled_failures(docs: Sequence[Mapping], column: Callable[[Mapping, Mapping], str]) -> list[dict]:
     """`multihyrl evaluate --json` files pooled per agent: the failures of each setting of each file summed
     into the column `column(doc, setting)` names, then the failures and episodes in all."""
-    from .report import failures
-
     rows: dict[str, dict] = {}
     for doc in docs:
         row = rows.setdefault(doc["agent"], {"agent": f"`{doc['agent']}`"})
@@ -275,8 +277,6 @@ class Rerun:
 
 def reruns(lines: Sequence[str], page: str) -> list[Rerun]:
     """Every rerun marker of a page; one that is not `multihyrl ... --json PATH` is refused."""
-    import shlex
-
     found = []
     for i, line in enumerate(lines):
         if (match := RERUN.match(line)) is None:
@@ -312,10 +312,6 @@ def compare_json(found, expected, where: str = "", rel: float = 1e-4) -> str | N
 def rerun(marker: Rerun, root: Path) -> str | None:
     """Run a marked command from `root` (its `--json` to a temporary file); what differs from the committed
     file, or None."""
-    import subprocess
-    import sys
-    import tempfile
-
     committed = root / marker.json
     if not committed.is_file():
         raise MultiHyRLError(f"{marker.page}:{marker.line}: the committed file {marker.json} does not exist")

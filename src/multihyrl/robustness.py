@@ -25,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from . import layouts, report
-from .config import EVAL, EnvConfig
+from .config import EVAL, EnvConfig, samples_of
+from .env.dynamics import wrap_angle
+from .errors import MultiHyRLError
 from .figures import agent_colours, pyplot, save_figure
 from .sim import ConstantBias, SimConfig, SquareWave, UniformNoise, as_signal, evaluate
 from .sim.attacks import box_offsets, search_attack
@@ -68,15 +70,11 @@ class RobustnessConfig:
     env: EnvConfig = EVAL  # the simulation's environment (`SimConfig.env`)
 
     def __post_init__(self):
-        from .errors import MultiHyRLError
-
         if not self.facing or any(f not in FACINGS for f in self.facing) or len(set(self.facing)) < len(self.facing):
             raise MultiHyRLError(f"--facing: some of {', '.join(FACINGS)}, each once, got {list(self.facing)}")
 
     def env_of(self, facing: str) -> EnvConfig:
         """The environment of the starts `facing`: `AWAY_HORIZON_S` for those facing away."""
-        from .config import samples_of
-
         return self.env.replace(horizon=samples_of(AWAY_HORIZON_S, self.env.dt)) if facing == "away" else self.env
 
     @property
@@ -93,8 +91,6 @@ QUICK = RobustnessConfig(layouts=("paper-8",), ics="circle:7:20", facing=("towar
 
 def turned_away(starts: np.ndarray) -> np.ndarray:
     """The starts with their headings turned by pi (a start facing p* then has p* behind it)."""
-    from .env.dynamics import wrap_angle
-
     out = np.array(starts, np.float32)
     out[:, 2] = np.asarray(wrap_angle(out[:, 2] + np.float32(np.pi)))
     return out
@@ -131,8 +127,6 @@ def _worst_per_budget(arrays: dict[str, np.ndarray], n_budgets: int, width: int)
 
 def check_attack(kind: str) -> None:
     """Refuse an attack name that is neither a kind nor `learned:NAME_OR_DIR` of an existing adversary."""
-    from .errors import MultiHyRLError
-
     if kind.startswith("learned:"):
         from .adversary import adversary_path
 

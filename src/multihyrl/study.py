@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .errors import MultiHyRLError
 from .files import folder_lock, lock_holder
-from .reproduce import ReproduceConfig, pi_seeds, reproduce, upstream_of
+from .reproduce import STAGES, ReproduceConfig, pi_seeds, reproduce, upstream_of
 
 
 def seed_dir(out: str | Path, seed: int) -> Path:
@@ -137,8 +137,6 @@ def study_status(out: str | Path, cfg: ReproduceConfig) -> list[TrainingStatus]:
 def evaluating(out: str | Path, cfg: ReproduceConfig) -> tuple[int, str] | None:
     """(seed, stage) of the experiment a study is running (a stage folder of a seed holding `running.json`,
     `reproduce.run_stage`, that is not a training), or None. While it runs, no training does."""
-    from .reproduce import STAGES
-
     trainings = {s.name for s in STAGES if s.trains}
     for seed in cfg.seeds:
         for running in sorted(seed_dir(out, seed).glob("*/running.json")):
@@ -177,8 +175,6 @@ def experiments_seconds(out: str | Path, cfg: ReproduceConfig) -> tuple[float, i
     """(seconds, seed) the experiments of one seed take, as measured on the study's last seed whose chain
     finished (its `provenance.json` written) other than the first (which also plays the `compare`
     references), or the first; None before any seed finished."""
-    from .reproduce import STAGES
-
     trainings = {s.name for s in STAGES if s.trains}
     finished = [seed for seed in cfg.seeds if (seed_dir(out, seed) / "provenance.json").exists()]
     if not finished:
