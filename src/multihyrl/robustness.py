@@ -41,7 +41,8 @@ KINDS = ("square", "uniform", "bias", "action", "lookahead", "switch")
 """The attack kinds swept over every budget (`learned:NAME` is run at its adversary's budget)."""
 BAND = 0.57
 """The band rule's beta in the default agents (eps*_lambda >= beta / (4 sqrt 2) = 0.10): the largest of the
-candidates 0.3, 0.57 and 0.85 with no failure on the `validation` layouts (docs/METHOD.md §8.1)."""
+candidates 0.3, 0.57 and 0.85 with no failure on the `validation` layouts, measured with one training run of
+the default pair (docs/METHOD.md §8.1)."""
 
 SEVERITY = (EpisodeOutcome.COLLISION, EpisodeOutcome.OUT_OF_BOUNDS, EpisodeOutcome.STUCK, EpisodeOutcome.SETTLED,
             EpisodeOutcome.REACHED)
