@@ -1,4 +1,5 @@
-"""The learned adversary (SA-RL): its action bound, its reward, its observation, and a tiny run."""
+"""The learned adversaries (SA-RL, PA-AD): the action bound, the reward, the observation, PA-AD's actor, and
+tiny runs."""
 
 import jax
 import jax.numpy as jnp
@@ -77,6 +78,38 @@ def test_bad_configs_are_refused():
         AdversaryConfig(eps_p=0.0).checked()
     with pytest.raises(MultiHyRLError, match="FIELD=VALUE"):
         AdversaryConfig().with_overrides(["nope=1"])
+    with pytest.raises(MultiHyRLError, match="kind 'sa-ad'"):
+        AdversaryConfig().with_overrides(["kind=sa-ad"])
+    assert AdversaryConfig().with_overrides(["kind=pa-ad"]).n_actions == 2
+
+
+def test_pa_ad_actor_applies_the_candidate_that_moves_the_action_farthest_along_the_direction():
+    """`realise_direction` against the normal agent, from a pose where some candidates flip its (saturated)
+    action: each candidate's action computed on its own, the chosen one has the largest gain along d; the
+    opposite direction keeps the zero perturbation (no candidate moves the action that way)."""
+    from multihyrl.sim.attacks import victim_actions
+
+    layout = layouts.load("paper-4")
+    victim = make_controller("normal")
+    cands = jnp.asarray(adversary.direction_candidates(0.2, 0.0))
+    assert cands.shape == (9, 3) and np.all(np.asarray(cands[0]) == 0)
+    assert adversary.direction_candidates(0.2, 0.1).shape == (27, 3)
+    position, heading, t = jnp.array([3.0, -2.0]), jnp.float32(2.5), 0.0
+    batched = victim.init(jax.random.split(jax.random.PRNGKey(0), 1), position[None], heading[None], layout,
+                          layout.setpoint)
+    logic = jax.tree_util.tree_map(lambda x: x[0], batched)  # one episode's
+    actions = np.stack([np.asarray(victim_actions(victim, logic, layout, layout.setpoint, position[None] + c[None, :2],
+                                                  heading + c[None, 2], t, adversary.EVAL)[0][0])
+                        for c in np.asarray(cands)])
+    chosen = {}
+    for d in ((1.0, 0.0), (-1.0, 0.0), (0.6, 0.8)):
+        m = np.asarray(adversary.realise_direction(jnp.asarray(d), cands, victim, logic, layout, layout.setpoint,
+                                                   position, heading, t, adversary.EVAL))
+        gains = (actions - actions[0]) @ np.asarray(d)
+        index = int(np.flatnonzero(np.all(np.asarray(cands) == m, axis=1))[0])
+        assert gains[index] == gains.max()
+        chosen[d] = index
+    assert actions[chosen[(1.0, 0.0)], 0] > actions[0, 0] and chosen[(-1.0, 0.0)] == 0
 
 
 def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
@@ -102,3 +135,25 @@ def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
     assert path.exists()
     with pytest.raises(MultiHyRLError, match="no adversary"):
         adversary.adversary_path(tmp_path / "missing")
+
+
+def test_a_tiny_pa_ad_run_saves_a_director_whose_attack_is_its_actors_choice(tmp_path):
+    """A PA-AD adversary trains (two updates), loads as `learned:` with its kind and candidates, and every
+    perturbation it applies in the harness is one of the actor's candidates (the box's corners and edge midpoints)."""
+    from multihyrl.agents import parse_attack
+    from multihyrl.learning.train import drive
+
+    cfg = AdversaryConfig(victim="normal", kind="pa-ad", total_steps=2 * 800, n_layouts=2, episodes_per_layout=2,
+                          pool_size=2, min_obstacles=6, max_obstacles=7, n_minibatches=4)
+    drive(adversary.trainer(cfg, make_controller(cfg.victim)), 0, tmp_path / "adv", progress=False, name="pa-ad")
+    params, loaded, _ = adversary.load_adversary(tmp_path / "adv")
+    assert loaded == cfg and params["log_std"].shape == (2,) and params["pi.out.weight"].shape[0] == 2
+    layout = layouts.load("paper-4")
+    attack = parse_attack(f"learned:{tmp_path / 'adv'}", layout)[0]
+    assert isinstance(attack, LearnedAttack) and attack.kind == "pa-ad" and attack.candidates.shape == (9, 3)
+    starts = np.array([[-5.0, 1.0, 0.0], [-5.0, -1.0, 0.0]], np.float32)
+    ev = evaluate(make_controller("normal"), layout, [attack], starts, cfg=SimConfig(horizon=8, record_trajectory=True))
+    dp = np.asarray(ev.raw.trace.perceived - ev.raw.trace.position[:, :-1]).reshape(-1, 2)
+    allowed = np.asarray(attack.candidates)[:, :2]
+    assert np.all(np.min(np.abs(dp[:, None, :] - allowed[None]).max(axis=-1), axis=1) < 1e-5)
+    assert np.abs(dp).max() > 0

@@ -27,6 +27,15 @@ tanh MLP with a state-independent log-std (SB3's Gaussian), trained with the cli
 of `learning.ppo` (its GAE, surrogate and optimizer).
 
 At evaluation the adversary is deterministic: `LearnedAttack` applies eps tanh(mean).
+
+`kind = "pa-ad"` (PA-AD, Sun et al., ICLR 2022) splits the attack in two. The learned policy, the
+*director*, has the same observation and reward but its action is a direction d in R^2 of the
+victim's action space; the *actor* realises it without learning: of the zero perturbation and the
+distinct corners, edge and face midpoints of the box (`direction_candidates`), it applies the one
+whose victim action (its logic jump included) moves farthest along d from the unperturbed action
+(`realise_direction`). The director learns where to push the victim, the actor reads the victim's
+policy (white box) to push it there; the SA-RL policy (`kind = "sa-rl"`) must learn both from
+returns. An actor call costs one victim evaluation per candidate (9 at eps_xi = 0).
 """
 
 from __future__ import annotations
@@ -52,8 +61,9 @@ from .learning.losses import ppo_objective
 from .learning.networks import gaussian_log_prob
 from .learning.ppo import gae, make_optimizer
 from .parsing import hyperparameter as _hp
+from .sim.attacks import box_offsets, victim_actions
 from .sim.simulate import SampleAndHold, SimConfig
-from .types import Attack, EpisodeOutcome
+from .types import ADVERSARY_KINDS, Attack, EpisodeOutcome
 
 ADVERSARY_FORMAT = "multihyrl-adversary/1"
 N_NEAREST = 3
@@ -68,6 +78,9 @@ class AdversaryConfig:
     """Every setting of `multihyrl train adversary` (`--set FIELD=VALUE`)."""
 
     victim: str = _hp("normal", "the frozen victim (an agent spec of `--agent`)")
+    kind: str = _hp("sa-rl", "sa-rl: the policy's action is the perturbation; pa-ad: a direction in the victim's "
+                             "action space, realised by the box candidate that moves the victim's action farthest "
+                             "along it (PA-AD)")
     eps_p: float = _hp(0.2, "position budget: |dp_x|, |dp_y| <= eps_p")
     eps_xi: float = _hp(0.0, "heading budget: |dtheta| <= eps_xi")
     total_steps: int = _hp(1_000_000, "samples in all (rounded up to whole rollouts)")
@@ -94,6 +107,11 @@ class AdversaryConfig:
     vf_coef: float = _hp(0.5, "value loss weight")
     failure_bonus: float = _hp(50.0, "reward for a collision or leaving the world")
     stuck_bonus: float = _hp(50.0, "reward for a victim stuck at the horizon")
+
+    @property
+    def n_actions(self) -> int:
+        """The policy's action size: the perturbation (3) or PA-AD's direction (2)."""
+        return 2 if self.kind == "pa-ad" else 3
 
     @property
     def episodes(self) -> int:
@@ -134,6 +152,8 @@ class AdversaryConfig:
             bad.append(f"budget ({self.eps_p}, {self.eps_xi}): both >= 0, one > 0")
         if not 1 <= self.min_obstacles <= self.max_obstacles:
             bad.append(f"obstacles {self.min_obstacles}-{self.max_obstacles}")
+        if self.kind not in ADVERSARY_KINDS:
+            bad.append(f"kind {self.kind!r}: one of {', '.join(ADVERSARY_KINDS)}")
         if self.rollout_size % self.n_minibatches:
             bad.append(f"n_minibatches = {self.n_minibatches} does not divide the rollout ({self.rollout_size})")
         if bad:
@@ -209,23 +229,25 @@ SQUARE_SIGNS = np.array([1.0, -1.0, 1.0], np.float32)
 """Eq. 15's signs: m = (-1)^k gives p + (m eps_p, -m eps_p), theta + m eps_xi."""
 
 
-def init_params(key, hidden: int, init_log_std: float = -1.0, init_square: float = 2.0) -> dict:
+def init_params(key, hidden: int, init_log_std: float = -1.0, init_square: float = 2.0, n_actions: int = 3) -> dict:
     """Orthogonal init (SB3's): gain sqrt(2) for hidden layers, 0.01 for the action head, 1 for the
-    value head. The policy's linear term starts at eq. 15's square wave: init_square (-1)^k times
-    its signs, so the search starts from the fixed attack that is known to hurt and improves on it."""
+    value head. An SA-RL policy's linear term starts at eq. 15's square wave: init_square (-1)^k times
+    its signs, so the search starts from the fixed attack that is known to hurt and improves on it.
+    A PA-AD director (`n_actions` 2) has no square wave to start from: its linear term starts at 0."""
     def dense(k, n_in, n_out, gain):
         return jax.nn.initializers.orthogonal(gain)(k, (n_out, n_in), jnp.float32), jnp.zeros(n_out, jnp.float32)
 
     keys = jax.random.split(key, 6)
     params = {}
-    for net, out, gain in (("pi", 3, 0.01), ("vf", 1, 1.0)):
+    for net, out, gain in (("pi", n_actions, 0.01), ("vf", 1, 1.0)):
         k0, k1, k2 = (keys[:3] if net == "pi" else keys[3:])
         for name, (k, n_in, n_out, g) in {"0": (k0, OBS_SIZE, hidden, math.sqrt(2)), "1": (k1, hidden, hidden,
                                           math.sqrt(2)), "out": (k2, hidden, out, gain)}.items():
             w, b = dense(k, n_in, n_out, g)
             params[f"{net}.{name}.weight"], params[f"{net}.{name}.bias"] = w, b
-    params["pi.linear.weight"] = jnp.zeros((3, OBS_SIZE), jnp.float32).at[:, PARITY].set(init_square * SQUARE_SIGNS)
-    params["log_std"] = jnp.full(3, init_log_std, jnp.float32)
+    linear = jnp.zeros((n_actions, OBS_SIZE), jnp.float32)
+    params["pi.linear.weight"] = linear.at[:, PARITY].set(init_square * SQUARE_SIGNS) if n_actions == 3 else linear
+    params["log_std"] = jnp.full(n_actions, init_log_std, jnp.float32)
     return params
 
 
@@ -251,6 +273,20 @@ def perturbation_of(a, eps_p, eps_xi):
     return budget_scale(eps_p, eps_xi) * jnp.tanh(a)
 
 
+def direction_candidates(eps_p: float, eps_xi: float) -> np.ndarray:
+    """PA-AD's actor's candidates (K, 3): the zero perturbation first, then the distinct corners, edge and face
+    midpoints of the box (`sim.attacks.box_offsets`: 8 more at eps_xi = 0, 26 with both budgets)."""
+    return np.array([(0.0, 0.0, 0.0), *box_offsets(eps_p, eps_xi)], np.float32)
+
+
+def realise_direction(direction, candidates, controller, logic, layout, setpoint, position, heading, t, env: EnvConfig):
+    """PA-AD's actor for one episode: of `candidates` (zero first), the perturbation (3,) whose victim action
+    moves farthest along `direction` (2,) from the unperturbed one (the first candidate's when none gains)."""
+    actions, _ = victim_actions(controller, logic, layout, setpoint, position + candidates[:, :2],
+                                heading + candidates[:, 2], t, env)
+    return candidates[jnp.argmax((actions - actions[0]) @ direction)]
+
+
 # ------------------------------------------------------------------------------------- training
 class AdversaryRunner(NamedTuple):
     """Everything an adversary's training carries between updates (saved whole for `--resume`)."""
@@ -265,7 +301,7 @@ class Step(NamedTuple):
     """One sample of a rollout, per episode."""
 
     obs: Any  # (B, OBS_SIZE)
-    action: Any  # (B, 3) the Gaussian sample a
+    action: Any  # (B, n_actions) the Gaussian sample a
     log_prob: Any
     value: Any
     reward: Any  # 0 once the episode has ended
@@ -295,10 +331,11 @@ def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL
     sim_cfg = SimConfig(env=env)
     n, K = cfg.episodes_per_layout, cfg.horizon
     pool_n = int(jnp.shape(pool.radii)[0])
+    candidates = jnp.asarray(direction_candidates(cfg.eps_p, cfg.eps_xi))
 
     def init(key) -> AdversaryRunner:
         k_params, key = jax.random.split(key)
-        params = init_params(k_params, cfg.hidden, cfg.init_log_std, cfg.init_square)
+        params = init_params(k_params, cfg.hidden, cfg.init_log_std, cfg.init_square, cfg.n_actions)
         return AdversaryRunner(params, optimizer.init(params), key, jnp.int32(0))
 
     def rollout(params, layout, key):
@@ -317,7 +354,12 @@ def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL
             obs = observe_batch(layout, setpoint, m.position, m.heading, c.logic, k, K)
             mean, log_std, value = forward(params, obs)
             a = mean + jnp.exp(log_std) * jax.random.normal(jax.random.fold_in(k_noise, k), mean.shape)
-            pert = jax.vmap(lambda x: perturbation_of(x, cfg.eps_p, cfg.eps_xi))(a)
+            if cfg.kind == "pa-ad":
+                pert = jax.vmap(lambda d, lg, p, th: realise_direction(d, candidates, victim, lg, layout, setpoint, p,
+                                                                       th, k * env.dt, env))(
+                    a, c.logic, m.position, m.heading)
+            else:
+                pert = jax.vmap(lambda x: perturbation_of(x, cfg.eps_p, cfg.eps_xi))(a)
             c2, _ = loop.advance(c, k, pert[:, :2], pert[:, 2])
             r, done, live = sample_reward(cfg, layout, setpoint, m, c2.motion, k, env)
             return c2, Step(obs, a, gaussian_log_prob(mean, log_std, a), value, r, done, live)
@@ -426,22 +468,29 @@ def trainer(cfg: AdversaryConfig, victim):
 # ------------------------------------------------------------------------------------ the attack
 @dataclass(frozen=True)
 class LearnedAttack(Attack):
-    """A trained adversary as an `Attack`: m = eps tanh(mean of its policy) at every sample."""
+    """A trained adversary as an `Attack`, deterministic: m = eps tanh(mean of its policy) at every sample
+    (SA-RL), or the actor's realisation of the director's mean direction (PA-AD, `realise_direction`)."""
 
     params: Any
     eps_p: float
     eps_xi: float
     layout: Any = None  # the Layout attacked
     setpoint: Any = None  # its SetpointSchedule
+    candidates: Any = None  # PA-AD's actor's candidates (`direction_candidates`); None for SA-RL
     name: str = "learned"
     env: EnvConfig = field(default_factory=lambda: EVAL)
+    kind: str = "sa-rl"
 
     def perturbation(self, k, key, position, heading, controller, logic):
         t = k * self.env.dt
-        obs = adversary_observation(self.layout, self.setpoint.at(t), position, heading, logic, k,
-                                    self.env.horizon, t)
+        setpoint = self.setpoint.at(t)
+        obs = adversary_observation(self.layout, setpoint, position, heading, logic, k, self.env.horizon, t)
         mean, _, _ = forward(self.params, obs[None])
-        m = perturbation_of(mean[0], self.eps_p, self.eps_xi)
+        if self.kind == "pa-ad":
+            m = realise_direction(mean[0], self.candidates, controller, logic, self.layout, setpoint, position,
+                                  heading, t, self.env)
+        else:
+            m = perturbation_of(mean[0], self.eps_p, self.eps_xi)
         return m[:2], m[2]
 
     @property
@@ -449,8 +498,8 @@ class LearnedAttack(Attack):
         return f"learned:{self.name}({float(self.eps_p):g},{float(self.eps_xi):g})"
 
 
-jax.tree_util.register_dataclass(LearnedAttack, data_fields=["params", "eps_p", "eps_xi", "layout", "setpoint"],
-                                 meta_fields=["name", "env"])
+jax.tree_util.register_dataclass(LearnedAttack, data_fields=["params", "eps_p", "eps_xi", "layout", "setpoint",
+                                                              "candidates"], meta_fields=["name", "env", "kind"])
 
 
 def adversary_path(name_or_dir: str | Path) -> Path:
@@ -480,6 +529,8 @@ def load_adversary(name_or_dir: str | Path) -> tuple[dict, AdversaryConfig, dict
 def learned_attack(name_or_dir: str | Path, layout: Layout, setpoint: SetpointSchedule) -> LearnedAttack:
     """The adversary `name_or_dir` at the budget it was trained for, against one layout."""
     params, cfg, _ = load_adversary(name_or_dir)
+    candidates = jnp.asarray(direction_candidates(cfg.eps_p, cfg.eps_xi)) if cfg.kind == "pa-ad" else None
     return LearnedAttack(params=params, eps_p=cfg.eps_p, eps_xi=cfg.eps_xi, layout=layout, setpoint=setpoint,
+                         candidates=candidates, kind=cfg.kind,
                          name=Path(str(name_or_dir)).name if str(name_or_dir).startswith("adversary-")
                          else Path(str(name_or_dir)).stem)

@@ -271,20 +271,21 @@ def bench_train_seeds(n_seeds: tuple[int, ...] = (1, 2, 4, 8), updates: int = 2,
     }
 
 
-def bench_adversary(victim: str = "normal", updates: int = 3, seed: int = 0) -> dict:
+def bench_adversary(victim: str = "normal", updates: int = 3, seed: int = 0, kind: str = "sa-rl") -> dict:
     """The learned adversary's PPO throughput against one victim (`multihyrl bench adversary`):
     samples per second of a whole update (the victim's forward pass and logic, the holds, and the
     adversary's epochs), timed over `updates` updates after a compile-and-warm-up update."""
     from .adversary import AdversaryConfig, trainer
     from .agents import make_controller
 
-    cfg = AdversaryConfig(victim=victim)
+    cfg = AdversaryConfig(victim=victim, kind=kind).checked()
     tr = trainer(cfg, make_controller(cfg.victim))
     first, times = _time_updates(tr.init, tr.update, updates, seed)
     seconds = sum(times)
     return {
         "benchmark": "adversary",
         "victim": victim,
+        "kind": kind,
         "samples_per_s": updates * cfg.rollout_size / seconds,
         "best_update_samples_per_s": cfg.rollout_size / min(times),
         "updates_timed": updates,

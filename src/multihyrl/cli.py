@@ -29,6 +29,7 @@ from .parsing import (
     numbers,
     seed_list_arg,
 )
+from .types import ADVERSARY_KINDS
 
 CACHE_ENV = "MULTIHYRL_COMPILATION_CACHE"
 
@@ -292,9 +293,10 @@ def cmd_train_adversary(args) -> None:
     from .learning.train import drive
 
     refuse_if_locked(args.out)
-    cfg = AdversaryConfig(victim=args.victim, eps_p=args.eps_p, eps_xi=args.eps_xi)
+    cfg = AdversaryConfig(victim=args.victim, kind=args.kind, eps_p=args.eps_p, eps_xi=args.eps_xi)
     cfg = cfg.with_overrides((args.set or []) + ([f"total_steps={args.steps}"] if args.steps else []))
-    print(f"training an adversary against '{cfg.victim}' at (eps_p, eps_xi) = ({cfg.eps_p:g}, {cfg.eps_xi:g}): "
+    print(f"training a {cfg.kind} adversary against '{cfg.victim}' at (eps_p, eps_xi) = "
+          f"({cfg.eps_p:g}, {cfg.eps_xi:g}): "
           f"{cfg.n_updates:,} PPO update(s) of {cfg.episodes} episodes x {cfg.horizon} samples = "
           f"{cfg.n_updates * cfg.rollout_size:,} samples", file=sys.stderr)
     path = drive(trainer(cfg, make_controller(cfg.victim)), args.seed, args.out, resume=args.resume,
@@ -614,7 +616,7 @@ def cmd_import_sb3(args) -> None:
 def cmd_bench_adversary(args) -> None:
     from .bench import bench_adversary
 
-    print_json(bench_adversary(victim=args.victim, updates=args.updates, seed=args.seed), args.json)
+    print_json(bench_adversary(victim=args.victim, updates=args.updates, seed=args.seed, kind=args.kind), args.json)
 
 
 def cmd_sets_certify(args) -> None:
@@ -932,10 +934,14 @@ def build_parser() -> argparse.ArgumentParser:
     _training_arguments(p, default_out=None)
     _seed_arguments(p)
     p.set_defaults(func=cmd_train_hybrid)
-    p = tsub.add_parser("adversary", help="a learned attacker (SA-RL) against a frozen victim, docs/METHOD.md §16",
-                        parents=[o["seed"], o["progress"]])
+    p = tsub.add_parser("adversary", help="a learned attacker (SA-RL or PA-AD) against a frozen victim, "
+                        "docs/METHOD.md §16", parents=[o["seed"], o["progress"]])
     p.add_argument("--victim", default="normal", metavar="AGENT",
                    help="the agent attacked: normal, normal-noise, hybrid, authors-hybrid or any --agent spec")
+    p.add_argument("--kind", choices=ADVERSARY_KINDS, default="sa-rl",
+                   help="sa-rl: the policy outputs the perturbation; pa-ad: a direction in the victim's action "
+                        "space, realised by the box candidate that moves the victim's action farthest along it "
+                        "(default sa-rl)")
     p.add_argument("--eps-p", type=NONNEGATIVE, default=0.2, help="position budget (default 0.2)")
     p.add_argument("--eps-xi", type=NONNEGATIVE, default=0.0, help="heading budget (default 0)")
     from .adversary import AdversaryConfig
@@ -1158,6 +1164,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = bsub.add_parser("adversary", help="the learned adversary's PPO against a victim, samples/s",
                         parents=[o["seed"], o["json"]])
     p.add_argument("--victim", default="normal", metavar="AGENT", help="default normal")
+    p.add_argument("--kind", choices=ADVERSARY_KINDS, default="sa-rl", help="the adversary's kind (default sa-rl)")
     p.add_argument("--updates", type=POSITIVE_INT, default=3, help="updates timed after a warm-up update (default 3)")
     p.set_defaults(func=cmd_bench_adversary)
     p = bsub.add_parser("sets", help="set-membership queries per second (Sets.contains) on a layout",

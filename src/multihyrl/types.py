@@ -27,6 +27,10 @@ Array = Any
 """A JAX or NumPy array (shape and dtype written where it is used)."""
 
 
+ADVERSARY_KINDS = ("sa-rl", "pa-ad")
+"""What a learned adversary's policy outputs (`adversary.AdversaryConfig.kind`): the perturbation itself (SA-RL), or a
+direction in the victim's action space that a search realises (PA-AD)."""
+
 class EpisodeOutcome(IntEnum):
     """How an evaluation episode ended (docs/METHOD.md §11). RUNNING only while it runs.
 

@@ -65,7 +65,7 @@ def box_offsets(eps_p: float, eps_xi: float) -> list[tuple[float, float, float]]
     return sorted(o for o in scaled if any(o))
 
 
-def _victim_actions(controller, logic, layout, setpoint, position, heading, t, env: EnvConfig):
+def victim_actions(controller, logic, layout, setpoint, position, heading, t, env: EnvConfig):
     """The victim's actions for K perceived poses of one episode, its logic jump included: (K, 2)."""
     k = position.shape[0]
     logic_k = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (k,) + jnp.shape(x)), logic)
@@ -115,7 +115,7 @@ class SearchAttack(Attack):
         return best[:2].astype(jnp.float32), best[2].astype(jnp.float32)
 
     def victim(self, cand, position, heading, controller, logic, target, t):
-        return _victim_actions(controller, logic, self.layout, target, position + cand[:, :2], heading + cand[:, 2], t,
+        return victim_actions(controller, logic, self.layout, target, position + cand[:, :2], heading + cand[:, 2], t,
                                self.env)
 
     @property
