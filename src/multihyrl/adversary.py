@@ -1,5 +1,5 @@
-"""The learned adversary (SA-RL, Zhang et al. 2021): an attack on the observation trained by PPO
-against one frozen victim (docs/METHOD.md §16).
+"""The learned adversaries (SA-RL, Zhang et al. 2021; PA-AD, Sun et al. 2022): attacks on the observation
+trained by PPO against one frozen victim (docs/METHOD.md §16).
 
 The adversary's MDP is the sample-and-hold loop of App. B.4 (`sim.simulate.SampleAndHold`) with
 the victim inside it:
