@@ -85,8 +85,8 @@ def test_bad_configs_are_refused():
 
 def test_pa_ad_actor_applies_the_candidate_that_moves_the_action_farthest_along_the_direction():
     """`realise_direction` against the normal agent, from a pose where some candidates flip its (saturated)
-    action: each candidate's action computed on its own, the chosen one has the largest gain along d; the
-    opposite direction keeps the zero perturbation (no candidate moves the action that way)."""
+    action: each candidate's action computed on its own, the chosen one has the largest gain along d; where none
+    gains (the opposite direction), the square wave's corner among the tied."""
     from multihyrl.sim.attacks import victim_actions
 
     layout = layouts.load("paper-4")
@@ -101,15 +101,21 @@ def test_pa_ad_actor_applies_the_candidate_that_moves_the_action_farthest_along_
     actions = np.stack([np.asarray(victim_actions(victim, logic, layout, layout.setpoint, position[None] + c[None, :2],
                                                   heading + c[None, 2], t, adversary.EVAL)[0][0])
                         for c in np.asarray(cands)])
+    square = adversary.square_corner(3, 0.2, 0.0)  # m_sgn(3) = -1: (-0.2, 0.2, 0)
+    np.testing.assert_allclose(np.asarray(square), [-0.2, 0.2, 0.0])
     chosen = {}
     for d in ((1.0, 0.0), (-1.0, 0.0), (0.6, 0.8)):
-        m = np.asarray(adversary.realise_direction(jnp.asarray(d), cands, victim, logic, layout, layout.setpoint,
-                                                   position, heading, t, adversary.EVAL))
+        m = np.asarray(adversary.realise_direction(jnp.asarray(d), cands, square, victim, logic, layout,
+                                                   layout.setpoint, position, heading, t, adversary.EVAL))
         gains = (actions - actions[0]) @ np.asarray(d)
         index = int(np.flatnonzero(np.all(np.asarray(cands) == m, axis=1))[0])
         assert gains[index] == gains.max()
         chosen[d] = index
-    assert actions[chosen[(1.0, 0.0)], 0] > actions[0, 0] and chosen[(-1.0, 0.0)] == 0
+    assert actions[chosen[(1.0, 0.0)], 0] > actions[0, 0]
+    # no candidate moves u_v down: of the tied ones, eq. 15's corner (its action is unchanged here too)
+    tied = np.flatnonzero((actions - actions[0]) @ np.array([-1.0, 0.0]) == 0)
+    corner = int(np.flatnonzero(np.all(np.asarray(cands) == np.asarray(square), axis=1))[0])
+    assert chosen[(-1.0, 0.0)] == (corner if corner in tied else 0)
 
 
 def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
@@ -139,7 +145,8 @@ def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
 
 def test_a_tiny_pa_ad_run_saves_a_director_whose_attack_is_its_actors_choice(tmp_path):
     """A PA-AD adversary trains (two updates), loads as `learned:` with its kind and candidates, and every
-    perturbation it applies in the harness is one of the actor's candidates (the box's corners and edge midpoints)."""
+    perturbation it applies in the harness is one of the actor's candidates (the box's corners and edge midpoints);
+    the first sample's is zero, as the square wave's."""
     from multihyrl.agents import parse_attack
     from multihyrl.learning.train import drive
 

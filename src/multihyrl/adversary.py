@@ -33,9 +33,11 @@ At evaluation the adversary is deterministic: `LearnedAttack` applies eps tanh(m
 victim's action space; the *actor* realises it without learning: of the zero perturbation and the
 distinct corners, edge and face midpoints of the box (`direction_candidates`), it applies the one
 whose victim action (its logic jump included) moves farthest along d from the unperturbed action
-(`realise_direction`). The director learns where to push the victim, the actor reads the victim's
-policy (white box) to push it there; the SA-RL policy (`kind = "sa-rl"`) must learn both from
-returns. An actor call costs one victim evaluation per candidate (9 at eps_xi = 0).
+(`realise_direction`); where no candidate moves it along d (the victim's action is saturated, and only
+a discontinuity of its policy moves it), eq. 15's corner of that sample. The director learns where to
+push the victim, the actor reads the victim's policy (white box) to push it there; the SA-RL policy
+(`kind = "sa-rl"`) must learn both from returns. An actor call costs one victim evaluation per
+candidate (9 at eps_xi = 0).
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ from .learning.networks import gaussian_log_prob
 from .learning.ppo import gae, make_optimizer
 from .parsing import hyperparameter as _hp
 from .sim.attacks import box_offsets, victim_actions
+from .sim.noise import square_wave_sign
 from .sim.simulate import SampleAndHold, SimConfig
 from .types import ADVERSARY_KINDS, Attack, EpisodeOutcome
 
@@ -279,12 +282,23 @@ def direction_candidates(eps_p: float, eps_xi: float) -> np.ndarray:
     return np.array([(0.0, 0.0, 0.0), *box_offsets(eps_p, eps_xi)], np.float32)
 
 
-def realise_direction(direction, candidates, controller, logic, layout, setpoint, position, heading, t, env: EnvConfig):
+def square_corner(k, eps_p, eps_xi):
+    """Eq. 15's perturbation at sample k, m_sgn(k) (eps_p, -eps_p, eps_xi): a corner of the box (0 at k = 0)."""
+    return square_wave_sign(k) * jnp.stack([eps_p, -eps_p, eps_xi]).astype(jnp.float32)
+
+
+def realise_direction(direction, candidates, square, controller, logic, layout, setpoint, position, heading, t,
+                      env: EnvConfig):
     """PA-AD's actor for one episode: of `candidates` (zero first), the perturbation (3,) whose victim action
-    moves farthest along `direction` (2,) from the unperturbed one (the first candidate's when none gains)."""
+    moves farthest along `direction` (2,) from the unperturbed one. Among candidates that tie for the largest gain
+    (a saturated action often moves for none of them) it is `square`, eq. 15's corner at this sample, when that
+    is one of them: where nothing moves the victim along d, the attack is the square wave."""
     actions, _ = victim_actions(controller, logic, layout, setpoint, position + candidates[:, :2],
                                 heading + candidates[:, 2], t, env)
-    return candidates[jnp.argmax((actions - actions[0]) @ direction)]
+    gain = (actions - actions[0]) @ direction
+    best = gain >= gain.max()
+    is_square = jnp.all(candidates == square, axis=1)
+    return candidates[jnp.argmax(best.astype(jnp.int32) * (1 + is_square))]
 
 
 # ------------------------------------------------------------------------------------- training
@@ -355,8 +369,9 @@ def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL
             mean, log_std, value = forward(params, obs)
             a = mean + jnp.exp(log_std) * jax.random.normal(jax.random.fold_in(k_noise, k), mean.shape)
             if cfg.kind == "pa-ad":
-                pert = jax.vmap(lambda d, lg, p, th: realise_direction(d, candidates, victim, lg, layout, setpoint, p,
-                                                                       th, k * env.dt, env))(
+                square = square_corner(k, cfg.eps_p, cfg.eps_xi)
+                pert = jax.vmap(lambda d, lg, p, th: realise_direction(d, candidates, square, victim, lg, layout,
+                                                                       setpoint, p, th, k * env.dt, env))(
                     a, c.logic, m.position, m.heading)
             else:
                 pert = jax.vmap(lambda x: perturbation_of(x, cfg.eps_p, cfg.eps_xi))(a)
@@ -487,8 +502,8 @@ class LearnedAttack(Attack):
         obs = adversary_observation(self.layout, setpoint, position, heading, logic, k, self.env.horizon, t)
         mean, _, _ = forward(self.params, obs[None])
         if self.kind == "pa-ad":
-            m = realise_direction(mean[0], self.candidates, controller, logic, self.layout, setpoint, position,
-                                  heading, t, self.env)
+            m = realise_direction(mean[0], self.candidates, square_corner(k, self.eps_p, self.eps_xi), controller,
+                                  logic, self.layout, setpoint, position, heading, t, self.env)
         else:
             m = perturbation_of(mean[0], self.eps_p, self.eps_xi)
         return m[:2], m[2]
