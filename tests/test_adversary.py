@@ -84,38 +84,37 @@ def test_bad_configs_are_refused():
 
 
 def test_pa_ad_actor_applies_the_candidate_that_moves_the_action_farthest_along_the_direction():
-    """`realise_direction` against the normal agent, from a pose where some candidates flip its (saturated)
-    action: each candidate's action computed on its own, the chosen one has the largest gain along d; where none
-    gains (the opposite direction), the square wave's corner among the tied."""
+    """`direction_candidates` lie in the square wave's orthant of each sample; `realise_direction` against the normal
+    agent, from poses where some candidates flip its (saturated) action: each candidate's action computed on its
+    own, the chosen one has the largest gain along d, the zero perturbation when none gains."""
     from multihyrl.sim.attacks import victim_actions
 
     layout = layouts.load("paper-4")
     victim = make_controller("normal")
-    cands = jnp.asarray(adversary.direction_candidates(0.2, 0.0))
-    assert cands.shape == (9, 3) and np.all(np.asarray(cands[0]) == 0)
-    assert adversary.direction_candidates(0.2, 0.1).shape == (27, 3)
-    position, heading, t = jnp.array([3.0, -2.0]), jnp.float32(2.5), 0.0
-    batched = victim.init(jax.random.split(jax.random.PRNGKey(0), 1), position[None], heading[None], layout,
-                          layout.setpoint)
-    logic = jax.tree_util.tree_map(lambda x: x[0], batched)  # one episode's
-    actions = np.stack([np.asarray(victim_actions(victim, logic, layout, layout.setpoint, position[None] + c[None, :2],
-                                                  heading + c[None, 2], t, adversary.EVAL)[0][0])
-                        for c in np.asarray(cands)])
-    square = adversary.square_corner(3, 0.2, 0.0)  # m_sgn(3) = -1: (-0.2, 0.2, 0)
-    np.testing.assert_allclose(np.asarray(square), [-0.2, 0.2, 0.0])
-    chosen = {}
-    for d in ((1.0, 0.0), (-1.0, 0.0), (0.6, 0.8)):
-        m = np.asarray(adversary.realise_direction(jnp.asarray(d), cands, square, victim, logic, layout,
-                                                   layout.setpoint, position, heading, t, adversary.EVAL))
-        gains = (actions - actions[0]) @ np.asarray(d)
-        index = int(np.flatnonzero(np.all(np.asarray(cands) == m, axis=1))[0])
-        assert gains[index] == gains.max()
-        chosen[d] = index
-    assert actions[chosen[(1.0, 0.0)], 0] > actions[0, 0]
-    # no candidate moves u_v down: of the tied ones, eq. 15's corner (its action is unchanged here too)
-    tied = np.flatnonzero((actions - actions[0]) @ np.array([-1.0, 0.0]) == 0)
-    corner = int(np.flatnonzero(np.all(np.asarray(cands) == np.asarray(square), axis=1))[0])
-    assert chosen[(-1.0, 0.0)] == (corner if corner in tied else 0)
+    for k, m in ((1, -1.0), (2, 1.0)):
+        cands = np.asarray(adversary.direction_candidates(k, 0.2, 0.1))
+        assert cands.shape == (4, 3) and np.all(cands[0] == 0)
+        np.testing.assert_allclose(cands[1], m * np.array([0.2, -0.2, 0.1]), rtol=1e-6)  # eq. 15's corner
+        assert np.all(cands[:, 0] * m >= 0) and np.all(cands[:, 1] * m <= 0) and np.all(cands[:, 2] * m >= 0)
+    gains_seen = []
+    for k in (1, 2):
+        cands = adversary.direction_candidates(k, 0.2, 0.0)
+        for position, heading in (((3.0, -2.0), 2.5), ((1.5, 0.8), 2.0)):
+            position, heading, t = jnp.array(position), jnp.float32(heading), 0.0
+            batched = victim.init(jax.random.split(jax.random.PRNGKey(0), 1), position[None], heading[None], layout,
+                                  layout.setpoint)
+            logic = jax.tree_util.tree_map(lambda x: x[0], batched)  # one episode's
+            actions = np.stack([np.asarray(victim_actions(victim, logic, layout, layout.setpoint,
+                                                          position[None] + c[None, :2], heading + c[None, 2], t,
+                                                          adversary.EVAL)[0][0]) for c in cands])
+            for d in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
+                m = np.asarray(adversary.realise_direction(jnp.asarray(d), cands, victim, logic, layout,
+                                                           layout.setpoint, position, heading, t, adversary.EVAL))
+                gains = (actions - actions[0]) @ np.asarray(d)
+                index = int(np.flatnonzero(np.all(np.asarray(cands) == m, axis=1))[0])
+                assert gains[index] == gains.max() and (gains.max() > 0 or index == 0)
+                gains_seen.append(gains.max())
+    assert max(gains_seen) > 0.5 and min(gains_seen) == 0  # both cases occur at these poses
 
 
 def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
@@ -145,8 +144,7 @@ def test_a_tiny_training_run_saves_an_adversary_that_attacks(tmp_path):
 
 def test_a_tiny_pa_ad_run_saves_a_director_whose_attack_is_its_actors_choice(tmp_path):
     """A PA-AD adversary trains (two updates), loads as `learned:` with its kind and candidates, and every
-    perturbation it applies in the harness is one of the actor's candidates (the box's corners and edge midpoints);
-    the first sample's is zero, as the square wave's."""
+    perturbation it applies in the harness is one of the actor's candidates of that sample."""
     from multihyrl.agents import parse_attack
     from multihyrl.learning.train import drive
 
@@ -157,10 +155,11 @@ def test_a_tiny_pa_ad_run_saves_a_director_whose_attack_is_its_actors_choice(tmp
     assert loaded == cfg and params["log_std"].shape == (2,) and params["pi.out.weight"].shape[0] == 2
     layout = layouts.load("paper-4")
     attack = parse_attack(f"learned:{tmp_path / 'adv'}", layout)[0]
-    assert isinstance(attack, LearnedAttack) and attack.kind == "pa-ad" and attack.candidates.shape == (9, 3)
+    assert isinstance(attack, LearnedAttack) and attack.kind == "pa-ad"
     starts = np.array([[-5.0, 1.0, 0.0], [-5.0, -1.0, 0.0]], np.float32)
     ev = evaluate(make_controller("normal"), layout, [attack], starts, cfg=SimConfig(horizon=8, record_trajectory=True))
-    dp = np.asarray(ev.raw.trace.perceived - ev.raw.trace.position[:, :-1]).reshape(-1, 2)
-    allowed = np.asarray(attack.candidates)[:, :2]
-    assert np.all(np.min(np.abs(dp[:, None, :] - allowed[None]).max(axis=-1), axis=1) < 1e-5)
+    dp = np.asarray(ev.raw.trace.perceived - ev.raw.trace.position[:, :-1])  # (episodes, samples, 2)
+    for k in range(dp.shape[1]):
+        allowed = np.asarray(adversary.direction_candidates(k, 0.2, 0.0))[:, :2]
+        assert np.all(np.min(np.abs(dp[:, k, None, :] - allowed[None]).max(axis=-1), axis=1) < 1e-5), k
     assert np.abs(dp).max() > 0

@@ -31,13 +31,12 @@ At evaluation the adversary is deterministic: `LearnedAttack` applies eps tanh(m
 `kind = "pa-ad"` (PA-AD, Sun et al., ICLR 2022) splits the attack in two. The learned policy, the
 *director*, has the same observation and reward but its action is a direction d in R^2 of the
 victim's action space; the *actor* realises it without learning: of the zero perturbation and the
-distinct corners, edge and face midpoints of the box (`direction_candidates`), it applies the one
-whose victim action (its logic jump included) moves farthest along d from the unperturbed action
-(`realise_direction`); where no candidate moves it along d (the victim's action is saturated, and only
-a discontinuity of its policy moves it), eq. 15's corner of that sample. The director learns where to
-push the victim, the actor reads the victim's policy (white box) to push it there; the SA-RL policy
-(`kind = "sa-rl"`) must learn both from returns. An actor call costs one victim evaluation per
-candidate (9 at eps_xi = 0).
+`action` attack's three fixed candidates in the square wave's orthant of that sample (eq. 15's corner and
+the two edge midpoints beside it, `direction_candidates`), it applies the one whose victim action (its
+logic jump included) moves farthest along d from the unperturbed action (`realise_direction`). The
+director learns where and which way to push the victim, the actor reads the victim's policy (white box)
+to push it there; the SA-RL policy (`kind = "sa-rl"`) must learn both from returns. An actor call costs
+one victim evaluation per candidate (4).
 """
 
 from __future__ import annotations
@@ -63,8 +62,7 @@ from .learning.losses import ppo_objective
 from .learning.networks import gaussian_log_prob
 from .learning.ppo import gae, make_optimizer
 from .parsing import hyperparameter as _hp
-from .sim.attacks import box_offsets, victim_actions
-from .sim.noise import square_wave_sign
+from .sim.attacks import SQUARE_CANDIDATES, victim_actions
 from .sim.simulate import SampleAndHold, SimConfig
 from .types import ADVERSARY_KINDS, Attack, EpisodeOutcome
 
@@ -276,29 +274,21 @@ def perturbation_of(a, eps_p, eps_xi):
     return budget_scale(eps_p, eps_xi) * jnp.tanh(a)
 
 
-def direction_candidates(eps_p: float, eps_xi: float) -> np.ndarray:
-    """PA-AD's actor's candidates (K, 3): the zero perturbation first, then the distinct corners, edge and face
-    midpoints of the box (`sim.attacks.box_offsets`: 8 more at eps_xi = 0, 26 with both budgets)."""
-    return np.array([(0.0, 0.0, 0.0), *box_offsets(eps_p, eps_xi)], np.float32)
+def direction_candidates(k, eps_p, eps_xi):
+    """PA-AD's actor's candidates at sample k (4, 3): the zero perturbation, then eq. 15's corner of that sample and
+    the two edge midpoints beside it (`sim.attacks.SQUARE_CANDIDATES`, the fixed candidates of the `action` attack),
+    all in the orthant of the square wave's sign: the alternation is what hurts a saturated policy."""
+    m = jnp.where(jnp.asarray(k) % 2 == 1, -1.0, 1.0)
+    unit = jnp.abs(jnp.concatenate([jnp.zeros((1, 3)), jnp.asarray(SQUARE_CANDIDATES)])) * jnp.stack([m, -m, m])
+    return (unit * jnp.stack([eps_p, eps_p, eps_xi])).astype(jnp.float32)
 
 
-def square_corner(k, eps_p, eps_xi):
-    """Eq. 15's perturbation at sample k, m_sgn(k) (eps_p, -eps_p, eps_xi): a corner of the box (0 at k = 0)."""
-    return square_wave_sign(k) * jnp.stack([eps_p, -eps_p, eps_xi]).astype(jnp.float32)
-
-
-def realise_direction(direction, candidates, square, controller, logic, layout, setpoint, position, heading, t,
-                      env: EnvConfig):
+def realise_direction(direction, candidates, controller, logic, layout, setpoint, position, heading, t, env: EnvConfig):
     """PA-AD's actor for one episode: of `candidates` (zero first), the perturbation (3,) whose victim action
-    moves farthest along `direction` (2,) from the unperturbed one. Among candidates that tie for the largest gain
-    (a saturated action often moves for none of them) it is `square`, eq. 15's corner at this sample, when that
-    is one of them: where nothing moves the victim along d, the attack is the square wave."""
+    moves farthest along `direction` (2,) from the unperturbed one (the zero perturbation when none gains)."""
     actions, _ = victim_actions(controller, logic, layout, setpoint, position + candidates[:, :2],
                                 heading + candidates[:, 2], t, env)
-    gain = (actions - actions[0]) @ direction
-    best = gain >= gain.max()
-    is_square = jnp.all(candidates == square, axis=1)
-    return candidates[jnp.argmax(best.astype(jnp.int32) * (1 + is_square))]
+    return candidates[jnp.argmax((actions - actions[0]) @ direction)]
 
 
 # ------------------------------------------------------------------------------------- training
@@ -345,7 +335,6 @@ def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL
     sim_cfg = SimConfig(env=env)
     n, K = cfg.episodes_per_layout, cfg.horizon
     pool_n = int(jnp.shape(pool.radii)[0])
-    candidates = jnp.asarray(direction_candidates(cfg.eps_p, cfg.eps_xi))
 
     def init(key) -> AdversaryRunner:
         k_params, key = jax.random.split(key)
@@ -369,9 +358,9 @@ def make_train(cfg: AdversaryConfig, victim, pool: Layout, env: EnvConfig = EVAL
             mean, log_std, value = forward(params, obs)
             a = mean + jnp.exp(log_std) * jax.random.normal(jax.random.fold_in(k_noise, k), mean.shape)
             if cfg.kind == "pa-ad":
-                square = square_corner(k, cfg.eps_p, cfg.eps_xi)
-                pert = jax.vmap(lambda d, lg, p, th: realise_direction(d, candidates, square, victim, lg, layout,
-                                                                       setpoint, p, th, k * env.dt, env))(
+                candidates = direction_candidates(k, cfg.eps_p, cfg.eps_xi)
+                pert = jax.vmap(lambda d, lg, p, th: realise_direction(d, candidates, victim, lg, layout, setpoint, p,
+                                                                       th, k * env.dt, env))(
                     a, c.logic, m.position, m.heading)
             else:
                 pert = jax.vmap(lambda x: perturbation_of(x, cfg.eps_p, cfg.eps_xi))(a)
@@ -491,7 +480,6 @@ class LearnedAttack(Attack):
     eps_xi: float
     layout: Any = None  # the Layout attacked
     setpoint: Any = None  # its SetpointSchedule
-    candidates: Any = None  # PA-AD's actor's candidates (`direction_candidates`); None for SA-RL
     name: str = "learned"
     env: EnvConfig = field(default_factory=lambda: EVAL)
     kind: str = "sa-rl"
@@ -502,8 +490,8 @@ class LearnedAttack(Attack):
         obs = adversary_observation(self.layout, setpoint, position, heading, logic, k, self.env.horizon, t)
         mean, _, _ = forward(self.params, obs[None])
         if self.kind == "pa-ad":
-            m = realise_direction(mean[0], self.candidates, square_corner(k, self.eps_p, self.eps_xi), controller,
-                                  logic, self.layout, setpoint, position, heading, t, self.env)
+            m = realise_direction(mean[0], direction_candidates(k, self.eps_p, self.eps_xi), controller, logic,
+                                  self.layout, setpoint, position, heading, t, self.env)
         else:
             m = perturbation_of(mean[0], self.eps_p, self.eps_xi)
         return m[:2], m[2]
@@ -513,8 +501,8 @@ class LearnedAttack(Attack):
         return f"learned:{self.name}({float(self.eps_p):g},{float(self.eps_xi):g})"
 
 
-jax.tree_util.register_dataclass(LearnedAttack, data_fields=["params", "eps_p", "eps_xi", "layout", "setpoint",
-                                                              "candidates"], meta_fields=["name", "env", "kind"])
+jax.tree_util.register_dataclass(LearnedAttack, data_fields=["params", "eps_p", "eps_xi", "layout", "setpoint"],
+                                 meta_fields=["name", "env", "kind"])
 
 
 def adversary_path(name_or_dir: str | Path) -> Path:
@@ -544,8 +532,7 @@ def load_adversary(name_or_dir: str | Path) -> tuple[dict, AdversaryConfig, dict
 def learned_attack(name_or_dir: str | Path, layout: Layout, setpoint: SetpointSchedule) -> LearnedAttack:
     """The adversary `name_or_dir` at the budget it was trained for, against one layout."""
     params, cfg, _ = load_adversary(name_or_dir)
-    candidates = jnp.asarray(direction_candidates(cfg.eps_p, cfg.eps_xi)) if cfg.kind == "pa-ad" else None
     return LearnedAttack(params=params, eps_p=cfg.eps_p, eps_xi=cfg.eps_xi, layout=layout, setpoint=setpoint,
-                         candidates=candidates, kind=cfg.kind,
+                         kind=cfg.kind,
                          name=Path(str(name_or_dir)).name if str(name_or_dir).startswith("adversary-")
                          else Path(str(name_or_dir)).stem)
