@@ -95,7 +95,7 @@ class AdversaryConfig:
     hidden: int = _hp(64, "units of each of the two tanh layers (actor and critic apart)")
     init_log_std: float = _hp(-1.0, "initial log-std of the Gaussian on a")
     init_square: float = _hp(2.0, "initial weight of the parity input in the linear term: eq. 15's square wave "
-                                  "(tanh 2 = 0.96 of the budget); 0: none")
+                                  "(tanh 2 = 0.96 of the budget); for pa-ad the alternating turn direction; 0: none")
     n_epochs: int = _hp(4, "passes over each rollout")
     n_minibatches: int = _hp(8, "minibatches per pass")
     learning_rate: float = _hp(3e-4, "Adam step size")
@@ -234,7 +234,8 @@ def init_params(key, hidden: int, init_log_std: float = -1.0, init_square: float
     """Orthogonal init (SB3's): gain sqrt(2) for hidden layers, 0.01 for the action head, 1 for the
     value head. An SA-RL policy's linear term starts at eq. 15's square wave: init_square (-1)^k times
     its signs, so the search starts from the fixed attack that is known to hurt and improves on it.
-    A PA-AD director (`n_actions` 2) has no square wave to start from: its linear term starts at 0."""
+    A PA-AD director (`n_actions` 2) starts at the alternating turn instead: init_square (-1)^k on the direction's
+    u_r component, so its actor flips the victim's turn command one way at even samples and the other at odd."""
     def dense(k, n_in, n_out, gain):
         return jax.nn.initializers.orthogonal(gain)(k, (n_out, n_in), jnp.float32), jnp.zeros(n_out, jnp.float32)
 
@@ -247,7 +248,8 @@ def init_params(key, hidden: int, init_log_std: float = -1.0, init_square: float
             w, b = dense(k, n_in, n_out, g)
             params[f"{net}.{name}.weight"], params[f"{net}.{name}.bias"] = w, b
     linear = jnp.zeros((n_actions, OBS_SIZE), jnp.float32)
-    params["pi.linear.weight"] = linear.at[:, PARITY].set(init_square * SQUARE_SIGNS) if n_actions == 3 else linear
+    parity_weight = init_square * (SQUARE_SIGNS if n_actions == 3 else np.array([0.0, 1.0], np.float32))
+    params["pi.linear.weight"] = linear.at[:, PARITY].set(parity_weight)
     params["log_std"] = jnp.full(n_actions, init_log_std, jnp.float32)
     return params
 
