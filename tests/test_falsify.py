@@ -124,3 +124,31 @@ def test_the_minimal_budget_is_the_first_grid_budget_that_broke_each_start(found
         assert second["starts"] == left and second["falsified"] == int(np.sum(minimal == 0.4))
     assert summary["broken_at"] == {"0.2": int(np.sum(minimal <= 0.2)), "0.4": int(np.sum(minimal <= 0.4))}
     assert set(np.unique(minimal)) <= {0.2, 0.4, np.inf}
+
+
+def test_a_minimal_budget_run_writes_null_for_unbroken_starts_and_resumes_the_budgets_it_finished(tmp_path,
+                                                                                                 monkeypatch):
+    """A start no budget of the grid broke is `null` in minimal_budget.json (JSON has no inf), and a second call on
+    the same --out takes each budget's search from its record instead of searching again."""
+    import multihyrl.sim.falsify as F
+
+    out = tmp_path / "min"
+    argv = ["falsify", "--layout", "paper-8", "--ics", "circle:7:6", "--agent", "normal", "--budget", "14",
+            "--restarts", "1", "--population", "4", "--segments", "4", "--min-budget", "0.01", "--out", str(out),
+            "--no-progress"]  # the shapes of the test above: its compiled programs
+    assert main(argv) == 0
+    first = json.loads((out / "minimal_budget.json").read_text())
+    assert first["broken"] == 0 and first["median_minimal_eps_p"] is None
+    assert [s["minimal_eps_p"] for s in first["per_start"]] == [None] * 6
+
+    def no_search(*args, **kwargs):
+        raise AssertionError("searched again a budget that was finished")
+
+    monkeypatch.setattr(F, "falsify", no_search)
+    (out / "minimal_budget.json").unlink()
+    assert main(argv) == 0
+    again = json.loads((out / "minimal_budget.json").read_text())
+    assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in first.items() if k != "seconds"}
+    # a changed search is not taken from the record
+    with pytest.raises(AssertionError, match="searched again"):
+        main(argv[:-3] + ["--seed", "1", "--out", str(out), "--no-progress"])

@@ -382,7 +382,7 @@ def cmd_falsify(args) -> None:
 
     from .agents import make_controller
     from .report import write_json
-    from .sim.falsify import FalsifyConfig, falsify, minimal_budget, write_counterexamples
+    from .sim.falsify import FalsifyConfig, falsify, finished_falsification, minimal_budget, write_counterexamples
     from .sim.ics import for_layout
 
     layout = _load_layout(args.layout)
@@ -410,14 +410,20 @@ def cmd_falsify(args) -> None:
                 write_counterexamples(run, here / "counterexamples.npz")
                 write_json({"command": _command_line(), **run.summary()}, here / "falsify.json")
 
+        def finished(config, left):  # a budget an interrupted run already searched, by its record
+            record = Path(args.out) / f"eps-{config.eps_p:g}" / "falsify.json" if args.out else None
+            return finished_falsification(record, args.agent, layout.name, config, left) if record else None
+
         found = minimal_budget(controller, layout, starts, grid, cfg, agent=args.agent, progress=progress,
-                               on_run=written)
+                               on_run=written, finished=finished)
         bar.close()
         summary = {"command": _command_line(), **found.summary()}
         if args.out:
             write_json(summary, Path(args.out) / "minimal_budget.json")
-        print(f"broken {summary['broken']} of {summary['starts']} starts within eps_p {grid[-1]:g} "
-              f"(median minimal eps_p {summary['median_minimal_eps_p']:g}) in {summary['seconds']} s", file=sys.stderr)
+        median = summary["median_minimal_eps_p"]
+        print(f"broken {summary['broken']} of {summary['starts']} starts within eps_p {grid[-1]:g} (median minimal "
+              f"eps_p {'above the grid' if median is None else f'{median:g}'}) in {summary['seconds']} s",
+              file=sys.stderr)
         print_json(summary, args.json)
         return
     result = falsify(controller, layout, starts, cfg, agent=args.agent, progress=progress)

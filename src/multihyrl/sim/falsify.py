@@ -346,24 +346,50 @@ class MinimalBudget:
     seconds: float = 0.0
 
     def summary(self) -> dict:
+        """The JSON record: a budget none of the grid reached (inf here) is written as null, in `per_start` and in
+        the median (null when half of the starts or more were never broken)."""
         finite = self.minimal_eps_p[np.isfinite(self.minimal_eps_p)]
+        median = float(np.median(self.minimal_eps_p)) if len(self.starts) else math.inf
         return {"agent": self.agent, "layout": self.layout.name, "grid": list(self.grid), "eps_xi": self.eps_xi,
                 "starts": len(self.starts), "broken": int(len(finite)),
                 "broken_at": {f"{e:g}": int(np.sum(self.minimal_eps_p <= e)) for e in self.grid},
-                "median_minimal_eps_p": float(np.median(self.minimal_eps_p)) if len(self.starts) else math.inf,
-                "seconds": round(self.seconds, 1),
+                "median_minimal_eps_p": _finite_or_none(median), "seconds": round(self.seconds, 1),
                 "per_start": [{"start": [round(float(v), 6) for v in self.starts[i]],
-                               "minimal_eps_p": float(self.minimal_eps_p[i])} for i in range(len(self.starts))]}
+                               "minimal_eps_p": _finite_or_none(float(self.minimal_eps_p[i]))}
+                              for i in range(len(self.starts))]}
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def finished_falsification(record: str | Path, agent: str, layout: str, cfg: FalsifyConfig,
+                           starts) -> np.ndarray | None:
+    """The falsified flags in a `falsify.json` that an earlier run wrote with this agent, layout, search config
+    and these starts (`Falsification.summary`), or None when there is no such file or it differs in any of them
+    (`--min-budget` resumes with the budgets it finished)."""
+    record = Path(record)
+    if not record.is_file():
+        return None
+    doc = json.loads(record.read_text())
+    config = json.loads(json.dumps(asdict(cfg)))  # as the record has it (tuples as lists)
+    same = (doc.get("agent") == agent and doc.get("layout") == layout and doc.get("config") == config
+            and [s["start"] for s in doc.get("per_start", [])]
+            == [[round(float(v), 6) for v in s] for s in np.asarray(starts)])
+    return np.array([s["falsified"] for s in doc["per_start"]], bool) if same else None
 
 
 def minimal_budget(controller, layout: Layout, starts, grid, cfg: FalsifyConfig = FalsifyConfig(), *,
-                   agent: str = "", sim: SimConfig = SimConfig(), progress=None, on_run=None) -> MinimalBudget:
+                   agent: str = "", sim: SimConfig = SimConfig(), progress=None, on_run=None,
+                   finished=None) -> MinimalBudget:
     """The minimal breaking budget per start over `grid` (position budgets eps_p, in increasing
     order; the heading budget stays `cfg.eps_xi`): `falsify` at each budget in turn on the starts no
     smaller budget broke. Failure is not monotone in the budget for a finite search, so a start's
     value is the first budget of the grid at which this search broke it. `on_run(falsification)` is
     called as each budget's search ends (the command line writes its files there, so that a long
-    run interrupted keeps the budgets it finished)."""
+    run interrupted keeps the budgets it finished); `finished(config, starts)` may return the falsified flags of
+    a search that an earlier, interrupted call already ran with that config on those starts (None: search), which
+    is then not run again and not in `runs`."""
     grid = tuple(float(e) for e in grid)
     if not grid or any(b <= a for a, b in zip(grid, grid[1:])) or grid[0] <= 0:
         raise MultiHyRLError(f"minimal budget: the grid must be increasing positive budgets, got {list(grid)}")
@@ -375,12 +401,15 @@ def minimal_budget(controller, layout: Layout, starts, grid, cfg: FalsifyConfig 
         left = np.flatnonzero(~np.isfinite(minimal))
         if not len(left):
             break
-        run = falsify(controller, layout, starts[left], dataclasses.replace(cfg, eps_p=eps), agent=agent, sim=sim,
-                      progress=progress)
-        minimal[left[run.falsified]] = eps
-        runs.append(run)
-        if on_run is not None:
-            on_run(run)
+        here = dataclasses.replace(cfg, eps_p=eps)
+        flags = finished(here, starts[left]) if finished is not None else None
+        if flags is None:
+            run = falsify(controller, layout, starts[left], here, agent=agent, sim=sim, progress=progress)
+            flags = run.falsified
+            runs.append(run)
+            if on_run is not None:
+                on_run(run)
+        minimal[left[np.asarray(flags, bool)]] = eps
     return MinimalBudget(agent=agent, layout=layout, grid=grid, eps_xi=cfg.eps_xi, starts=starts,
                          minimal_eps_p=minimal, runs=runs, seconds=time.perf_counter() - start_time)
 
