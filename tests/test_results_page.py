@@ -158,3 +158,18 @@ def test_falsify_records_give_a_row_each_with_the_broken_starts_by_outcome(tmp_p
     (tmp_path / "a" / "falsify.json").write_text(json.dumps(doc))
     lines = table(TableSpec("*/falsify.json", "falsified"), tmp_path, "here").split("\n")
     assert lines[2] == "| `hybrid` | paper-8 | 0.3 | 0.0 | 2 of 3 | 1 | 1 | 0 | 12.5 | 61 |"
+
+
+def test_minimal_budget_records_give_the_starts_broken_within_each_budget_and_the_median(tmp_path):
+    from multihyrl.results_page import TableSpec, table
+
+    for name, median in (("a", None), ("b", 0.2)):
+        (tmp_path / name).mkdir()
+        doc = {"agent": "hybrid", "layout": "paper-8", "eps_xi": 0.0, "starts": 4, "grid": [0.1, 0.2],
+               "broken_at": {"0.1": 1, "0.2": 1 if median is None else 3}, "median_minimal_eps_p": median}
+        (tmp_path / name / "minimal_budget.json").write_text(json.dumps(doc))
+    lines = table(TableSpec("*/minimal_budget.json", "minimal_budget"), tmp_path, "here").split("\n")
+    assert lines[0] == ("| agent | layout | eps_xi | starts | broken within eps_p 0.1 | broken within eps_p 0.2 "
+                        "| median minimal eps_p |")
+    assert lines[2:] == ["| `hybrid` | paper-8 | 0.0 | 4 | 1 | 1 | above the grid |",
+                         "| `hybrid` | paper-8 | 0.0 | 4 | 1 | 3 | 0.2 |"]

@@ -125,12 +125,27 @@ def falsified_rows(docs: Sequence[Mapping]) -> list[dict]:
     return rows
 
 
+def minimal_budget_rows(docs: Sequence[Mapping]) -> list[dict]:
+    """`multihyrl falsify --min-budget ... --out DIR` records (`DIR/minimal_budget.json`), one row each: the agent,
+    layout and heading budget, the starts broken within each eps_p of the grid, and the median minimal eps_p
+    ("above the grid" when half of the starts or more were never broken)."""
+    rows = []
+    for doc in docs:
+        median = doc["median_minimal_eps_p"]
+        rows.append({"agent": f"`{doc['agent']}`", "layout": doc["layout"], "eps_xi": doc["eps_xi"],
+                     "starts": doc["starts"],
+                     **{f"broken within eps_p {e}": n for e, n in doc["broken_at"].items()},
+                     "median minimal eps_p": "above the grid" if median is None else median})
+    return rows
+
+
 KINDS: dict[str, Callable[[Mapping], list[dict]]] = {"summary": summary_rows, "failures": failure_total_rows}
 """The kinds of generated table, each from a raw results file to its rows."""
 
 FILES_KINDS: dict[str, Callable[[Sequence[Mapping]], list[dict]]] = {"setting_failures": setting_failure_rows,
                                                                       "layout_failures": layout_failure_rows,
-                                                                      "falsified": falsified_rows}
+                                                                      "falsified": falsified_rows,
+                                                                      "minimal_budget": minimal_budget_rows}
 """The kinds of generated table made from several raw files (a source of glob patterns)."""
 
 
