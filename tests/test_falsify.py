@@ -129,7 +129,7 @@ def test_the_minimal_budget_is_the_first_grid_budget_that_broke_each_start(found
 def test_a_minimal_budget_run_writes_null_for_unbroken_starts_and_resumes_the_budgets_it_finished(tmp_path,
                                                                                                  monkeypatch):
     """A start no budget of the grid broke is `null` in minimal_budget.json (JSON has no inf), and a second call on
-    the same --out takes each budget's search from its record instead of searching again."""
+    the same --out takes each budget's search (and its seconds) from its record instead of searching again."""
     import multihyrl.sim.falsify as F
 
     out = tmp_path / "min"
@@ -149,6 +149,8 @@ def test_a_minimal_budget_run_writes_null_for_unbroken_starts_and_resumes_the_bu
     assert main(argv) == 0
     again = json.loads((out / "minimal_budget.json").read_text())
     assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in first.items() if k != "seconds"}
+    searched = json.loads((out / "eps-0.01" / "falsify.json").read_text())["seconds"]
+    assert searched <= again["seconds"] < searched + 5  # the record's search counts, not only this call's
     # a changed search is not taken from the record
     with pytest.raises(AssertionError, match="searched again"):
         main(argv[:-3] + ["--seed", "1", "--out", str(out), "--no-progress"])

@@ -40,7 +40,7 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -363,11 +363,18 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+class FinishedSearch(NamedTuple):
+    """A search an earlier, interrupted `--min-budget` run finished, as its `falsify.json` records it."""
+
+    falsified: np.ndarray  # (S,) bool
+    seconds: float
+
+
 def finished_falsification(record: str | Path, agent: str, layout: str, cfg: FalsifyConfig,
-                           starts) -> np.ndarray | None:
-    """The falsified flags in a `falsify.json` that an earlier run wrote with this agent, layout, search config
-    and these starts (`Falsification.summary`), or None when there is no such file or it differs in any of them
-    (`--min-budget` resumes with the budgets it finished)."""
+                           starts) -> FinishedSearch | None:
+    """The falsified flags and seconds in a `falsify.json` that an earlier run wrote with this agent, layout,
+    search config and these starts (`Falsification.summary`), or None when there is no such file or it differs
+    in any of them (`--min-budget` resumes with the budgets it finished)."""
     record = Path(record)
     if not record.is_file():
         return None
@@ -376,7 +383,9 @@ def finished_falsification(record: str | Path, agent: str, layout: str, cfg: Fal
     same = (doc.get("agent") == agent and doc.get("layout") == layout and doc.get("config") == config
             and [s["start"] for s in doc.get("per_start", [])]
             == [[round(float(v), 6) for v in s] for s in np.asarray(starts)])
-    return np.array([s["falsified"] for s in doc["per_start"]], bool) if same else None
+    if not same:
+        return None
+    return FinishedSearch(np.array([s["falsified"] for s in doc["per_start"]], bool), float(doc["seconds"]))
 
 
 def minimal_budget(controller, layout: Layout, starts, grid, cfg: FalsifyConfig = FalsifyConfig(), *,
@@ -387,23 +396,25 @@ def minimal_budget(controller, layout: Layout, starts, grid, cfg: FalsifyConfig 
     smaller budget broke. Failure is not monotone in the budget for a finite search, so a start's
     value is the first budget of the grid at which this search broke it. `on_run(falsification)` is
     called as each budget's search ends (the command line writes its files there, so that a long
-    run interrupted keeps the budgets it finished); `finished(config, starts)` may return the falsified flags of
-    a search that an earlier, interrupted call already ran with that config on those starts (None: search), which
-    is then not run again and not in `runs`."""
+    run interrupted keeps the budgets it finished); `finished(config, starts)` may return the `FinishedSearch` that
+    an earlier, interrupted call already ran with that config on those starts (None: search), which is then not
+    run again and not in `runs`; its seconds count in the total."""
     grid = tuple(float(e) for e in grid)
     if not grid or any(b <= a for a, b in zip(grid, grid[1:])) or grid[0] <= 0:
         raise MultiHyRLError(f"minimal budget: the grid must be increasing positive budgets, got {list(grid)}")
     start_time = time.perf_counter()
     starts = np.asarray(starts, np.float32)
     minimal = np.full(len(starts), np.inf)
-    runs = []
+    runs, earlier = [], 0.0  # earlier: the seconds of the searches taken from their records
     for eps in grid:
         left = np.flatnonzero(~np.isfinite(minimal))
         if not len(left):
             break
         here = dataclasses.replace(cfg, eps_p=eps)
-        flags = finished(here, starts[left]) if finished is not None else None
-        if flags is None:
+        done = finished(here, starts[left]) if finished is not None else None
+        if done is not None:
+            flags, earlier = done.falsified, earlier + done.seconds
+        else:
             run = falsify(controller, layout, starts[left], here, agent=agent, sim=sim, progress=progress)
             flags = run.falsified
             runs.append(run)
@@ -411,7 +422,7 @@ def minimal_budget(controller, layout: Layout, starts, grid, cfg: FalsifyConfig 
                 on_run(run)
         minimal[left[np.asarray(flags, bool)]] = eps
     return MinimalBudget(agent=agent, layout=layout, grid=grid, eps_xi=cfg.eps_xi, starts=starts,
-                         minimal_eps_p=minimal, runs=runs, seconds=time.perf_counter() - start_time)
+                         minimal_eps_p=minimal, runs=runs, seconds=time.perf_counter() - start_time + earlier)
 
 
 # ---------------------------------------------------------------------------------------------- replay files
