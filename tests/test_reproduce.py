@@ -246,12 +246,12 @@ def test_the_turn_band_reaches_every_multihyrl_agent_and_the_evaluation_keys_onl
     compared = dataclasses.replace(banded, experiments=dataclasses.replace(
         banded.experiments, compare=("hybrid", "authors-hybrid", "normal")))
     # so do the compared agents, each against its own family's defaults
-    assert R._compare_of(compared) == ("hybrid:turn_band=0.25,e_p_cap=0", "authors-hybrid:turn_band=0.25", "normal")
+    assert R.compare_of(compared) == ("hybrid:turn_band=0.25,e_p_cap=0", "authors-hybrid:turn_band=0.25", "normal")
     assert make_controller("authors-hybrid:turn_band=0.25").turn_band == 0.25
     capped = dataclasses.replace(banded, experiments=dataclasses.replace(banded.experiments, e_p_cap=6.0))
     assert R.Context(capped, Path("run")).agent("hybrid").endswith(",turn_band=0.25")  # the family's cap
     capped_compared = dataclasses.replace(compared, experiments=dataclasses.replace(compared.experiments, e_p_cap=6.0))
-    assert R._compare_of(capped_compared)[:2] == ("hybrid:turn_band=0.25", "authors-hybrid:turn_band=0.25,e_p_cap=6")
+    assert R.compare_of(capped_compared)[:2] == ("hybrid:turn_band=0.25", "authors-hybrid:turn_band=0.25,e_p_cap=6")
     stage = {s.name: s for s in R.STAGES}
     for name in ("pi0", "critical"):
         assert R.stage_key(stage[name], R.QUICK, {}) == R.stage_key(stage[name], banded, {}) \

@@ -226,7 +226,7 @@ def test_a_training_seeds_agents_are_named_family_at_k_and_seed_0_is_the_shipped
 
 def test_a_run_folders_stage_files_give_each_agents_headline_numbers(tmp_path):
     """`read_headline` on the files the experiment stages write (their formats, written here by hand)."""
-    from multihyrl.reproduce import _safe_name
+    from multihyrl.reproduce import safe_name
     from multihyrl.study_report import read_headline
 
     own, ref = "hybrid:pi0=a/agent.npz,pi1=b/agent.npz,sets=c/sets.npz", "authors-hybrid:e_p_cap=6"
@@ -253,7 +253,7 @@ def test_a_run_folders_stage_files_give_each_agents_headline_numbers(tmp_path):
         {"agent": own, "eps_p": 0.2, "eps_xi": 0.0, "runs": 200, "collision_runs": 0}]})
     write("ctf/ctf.json", {"summary": [{"eps_p": 0.2, "eps_xi": 0.0, "diff": 5.5},
                                        {"eps_p": 0.0, "eps_xi": 0.0, "diff": -0.1}]})
-    write(f"ctf/{_safe_name(ref)}/ctf.json", {"summary": [{"eps_p": 0.2, "eps_xi": 0.0, "diff": 4.0}]})
+    write(f"ctf/{safe_name(ref)}/ctf.json", {"summary": [{"eps_p": 0.2, "eps_xi": 0.0, "diff": 4.0}]})
     write("robustness/robustness.json", {"summary": [
         {"agent": own, "attack": "square", "eps_p": 0.2, "eps_xi": 0.0, "success_rate": 0.95},
         {"agent": own, "attack": "action", "eps_p": 0.2, "eps_xi": 0.0, "success_rate": 0.9},

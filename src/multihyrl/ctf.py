@@ -78,7 +78,7 @@ from .errors import MultiHyRLError
 from .figures import AGENT_COLOURS, OBSTACLE
 from .layouts import Layout, visible_bound
 from .sim.noise import square_wave_sign
-from .sim.simulate import _box_exit, _first_entry
+from .sim.simulate import box_exit, first_entry
 from .types import Array, Controller, Perceived
 
 RED, BLUE = 0, 1
@@ -291,9 +291,9 @@ def hold(position, heading, action, cfg: CTFConfig):
         stopped = hit | left
         nxt, nth = integrate(p, th, action, h)
         d = nxt - p
-        s_obs, _ = _first_entry(p[..., None, :], d[..., None, :], centres, radii)
+        s_obs, _ = first_entry(p[..., None, :], d[..., None, :], centres, radii)
         s_col = jnp.min(s_obs, axis=-1)
-        s_out = _box_exit(p, d, cfg.env.world_bound)
+        s_out = box_exit(p, d, cfg.env.world_bound)
         s = jnp.minimum(s_col, s_out)
         event = jnp.isfinite(s) & ~stopped
         frac = jnp.where(event, s, 1.0)

@@ -639,7 +639,7 @@ def run_fig6(ctx: Context) -> None:
     from .sim import PAPER_NOISE
 
     for seed in ctx.cfg.experiments.fig6_seeds:
-        _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *_compare_of(ctx.cfg)], ["paper-8", "paper-10"],
+        _grid(ctx, "fig6", [ctx.agent("normal"), ctx.agent("hybrid"), *compare_of(ctx.cfg)], ["paper-8", "paper-10"],
               PAPER_NOISE, seed, f"fig6-seed{seed}", record=seed == ctx.cfg.experiments.fig6_seeds[0])
 
 
@@ -657,7 +657,7 @@ def run_fig8(ctx: Context) -> None:
 
     x = ctx.cfg.experiments
     agents = (ctx.agent("normal"), ctx.agent("hybrid"),
-              *(name for name in _compare_of(ctx.cfg) if name.partition(":")[0] in HYBRID_FAMILIES))
+              *(name for name in compare_of(ctx.cfg) if name.partition(":")[0] in HYBRID_FAMILIES))
     moving.fig8(ctx.dir("fig8"), agents, seed=ctx.cfg.seed, runs=x.fig8_runs,
                 progress=ctx.progress, env=ctx.eval_env, cfg=moving.MovingConfig(gif_fps=x.fig8_gif_fps))
 
@@ -673,7 +673,7 @@ def _random_layouts(ctx: Context, here: Path, agents: tuple[str, ...], r: Random
 
 def run_random_layouts(ctx: Context) -> None:
     """Fresh random layouts under the paper's four noise settings (`experiments.random_layouts`)."""
-    _random_layouts(ctx, ctx.dir("random_layouts"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)),
+    _random_layouts(ctx, ctx.dir("random_layouts"), (ctx.agent("hybrid"), *compare_of(ctx.cfg)),
                     ctx.cfg.experiments.random_layouts)
 
 
@@ -684,7 +684,7 @@ def run_random_layouts_away(ctx: Context) -> None:
     from .experiments import random_layouts
 
     r, x = ctx.cfg.experiments.random_layouts_away, ctx.cfg.experiments
-    random_layouts(ctx.dir("random_layouts_away"), (ctx.agent("hybrid"), *_compare_of(ctx.cfg)), seed=ctx.cfg.seed,
+    random_layouts(ctx.dir("random_layouts_away"), (ctx.agent("hybrid"), *compare_of(ctx.cfg)), seed=ctx.cfg.seed,
                    progress=ctx.progress, n_layouts=r.n_layouts, first_seed=r.first_seed,
                    obstacles=(r.min_obstacles, r.max_obstacles), within=r.within, ics=r.ics,
                    env=ctx.eval_env.replace(horizon=samples_of(x.away_horizon_s, ctx.cfg.env.dt)))
@@ -696,15 +696,15 @@ def run_ctf(ctx: Context) -> None:
     from .ctf import run_tournament
 
     x = ctx.cfg.experiments
-    blues = {"": ctx.agent("hybrid"), **{name: name for name in _compare_of(ctx.cfg)
+    blues = {"": ctx.agent("hybrid"), **{name: name for name in compare_of(ctx.cfg)
                                           if name.partition(":")[0] in HYBRID_FAMILIES}}
     for folder, blue in blues.items():
-        run_tournament(ctx.dir("ctf") / _safe_name(folder), games=x.ctf_games, seconds=x.ctf_seconds,
+        run_tournament(ctx.dir("ctf") / safe_name(folder), games=x.ctf_games, seconds=x.ctf_seconds,
                        noise=x.ctf_noise, seed=ctx.cfg.seed, swap_bases=True, red=ctx.agent("normal"), blue=blue,
                        progress=ctx.progress)
 
 
-def _safe_name(spec: str) -> str:
+def safe_name(spec: str) -> str:
     """A folder name for an agent spec (its characters outside [A-Za-z0-9._-] as '_')."""
     import re
 
@@ -745,7 +745,7 @@ def run_pi_curve(ctx: Context) -> None:
         return _own_hybrid(ctx.cfg, policy(0, pair[0]), policy(1, pair[1]), sets)
 
     pairs = snapshot_pairs(ctx)
-    compare = _compare_of(ctx.cfg)
+    compare = compare_of(ctx.cfg)
     totals = _random_layouts(ctx, ctx.dir("pi_curve"), (*(agent(p) for p in pairs), *compare), r)["totals"]
     rows = [{"pi0_update": u0, "pi1_update": u1, "steps": u0 * ctx.cfg.pi0.ppo.rollout_size,
              **totals[agent((u0, u1))]} for u0, u1 in pairs]
@@ -764,7 +764,7 @@ def run_robustness(ctx: Context) -> None:
     from . import robustness as R
 
     x = ctx.cfg.experiments
-    agents = (ctx.agent("normal"), ctx.agent("hybrid"), ctx.agent("hybrid:hysteresis=off"), *_compare_of(ctx.cfg))
+    agents = (ctx.agent("normal"), ctx.agent("hybrid"), ctx.agent("hybrid:hysteresis=off"), *compare_of(ctx.cfg))
     R.run(ctx.dir("robustness"), R.RobustnessConfig(agents=agents, attacks=x.robustness_attacks,
                                                     layouts=x.robustness_layouts, ics=x.robustness_ics,
                                                     facing=("towards",),
@@ -847,7 +847,7 @@ def _seeds_key(cfg: ReproduceConfig) -> tuple:
             + ((("training_seed", cfg.training_seed),) if cfg.training_seed else ()))
 
 
-def _compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
+def compare_of(cfg: ReproduceConfig) -> tuple[str, ...]:
     """The shipped agents run beside the pipeline's (none with another environment than the paper's),
     MultiHyRL ones with the configured supervisor options, spelled where they differ from the family's
     (`_supervisor_of`)."""
@@ -866,7 +866,7 @@ def _fig8_compare_key(cfg: ReproduceConfig) -> tuple:
 def _compare_key(cfg: ReproduceConfig) -> tuple:
     """The compared agents in an evaluation stage's key: each spec with the shipped parts its family
     stands for, so that a stage runs again when a name comes to stand for other parts."""
-    return tuple((spec, sorted(HYBRID_FAMILIES.get(spec.partition(":")[0], {}).items())) for spec in _compare_of(cfg))
+    return tuple((spec, sorted(HYBRID_FAMILIES.get(spec.partition(":")[0], {}).items())) for spec in compare_of(cfg))
 
 
 def _own_hybrid(cfg: ReproduceConfig, pi0, pi1, sets, extra: str = "") -> str:

@@ -81,11 +81,11 @@ def run_study(out: str | Path, cfg: ReproduceConfig, *, progress: bool = True, l
 def write_report(out: str | Path, cfg: ReproduceConfig) -> Path:
     """The study's report from its seeds' run folders (`study_report.write_study_report`), the references
     being the `compare` agents its first seed evaluated."""
-    from .reproduce import _compare_of
+    from .reproduce import compare_of
     from .study_report import write_study_report
 
     runs = {s: seed_dir(out, s) for s in cfg.seeds}
-    return write_study_report(out, cfg, runs, _compare_of(seed_config(cfg, cfg.seeds[0])))
+    return write_study_report(out, cfg, runs, compare_of(seed_config(cfg, cfg.seeds[0])))
 
 
 # ----------------------------------------------------------------------------- status

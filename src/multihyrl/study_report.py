@@ -144,9 +144,9 @@ def read_headline(run: Path, agent: str | None, cfg: ReproduceConfig) -> Headlin
 
 
 def _ctf_folder(agent: str) -> str:
-    from .reproduce import _safe_name
+    from .reproduce import safe_name
 
-    return _safe_name(agent)
+    return safe_name(agent)
 
 
 # ----------------------------------------------------------------------------- aggregating

@@ -109,7 +109,7 @@ def perceive(layout: Layout, setpoint, position, heading, t, env: EnvConfig) -> 
                      render_image_batch_last_in_scan(layout, position, heading, t, env))
 
 
-def _first_entry(a, d, centre, radius):
+def first_entry(a, d, centre, radius):
     """Smallest s in [0, 1] with |a + s d - centre| <= radius (inf if none), and the chord's
     closest distance to centre. Batched over leading axes; a, d, centre (..., 2)."""
     rel = a - centre
@@ -126,7 +126,7 @@ def _first_entry(a, d, centre, radius):
     return s, closest
 
 
-def _box_exit(a, d, bound):
+def box_exit(a, d, bound):
     """Smallest s in [0, 1] at which a + s d leaves [-bound, bound]^2 (inf if it does not)."""
     b = a + d
     out_end = jnp.abs(b) > bound
@@ -186,10 +186,10 @@ class SampleAndHold:
         nxt, nhead = integrate(m.position, m.heading, action, h)
         d = nxt - m.position
         centres = layout.centres_at(t0 + (j + 0.5) * h)  # (N, 2), at the chord's mid-time
-        s_obs, close_obs = _first_entry(m.position[:, None, :], d[:, None, :], centres, radii)
+        s_obs, close_obs = first_entry(m.position[:, None, :], d[:, None, :], centres, radii)
         s_col = jnp.min(s_obs, axis=-1)
-        s_goal, _ = _first_entry(m.position, d, target, env.setpoint_radius)
-        s_out = _box_exit(m.position, d, env.world_bound)
+        s_goal, _ = first_entry(m.position, d, target, env.setpoint_radius)
+        s_out = box_exit(m.position, d, env.world_bound)
         goal_first = s_goal <= jnp.minimum(s_col, s_out)
         s_event = jnp.minimum(s_col, s_out)
         if cfg.stop_at_setpoint:
